@@ -1,0 +1,3 @@
+"""Gaze controllers: proportional servo and CasADi MPC."""
+
+__all__: list[str] = []

@@ -1,0 +1,123 @@
+"""Argument checks shared by the whole library.
+
+Every public entry point validates its inputs *before* doing any work and raises
+a :class:`ValueError` or :class:`TypeError` that names the parameter, the value
+it got and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "check_positive",
+    "check_nonnegative",
+    "check_finite_scalar",
+    "check_interval",
+    "check_array",
+    "check_int",
+]
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def check_finite_scalar(name: str, value: Any) -> float:
+    """Return ``value`` as a float, or raise if it is not a finite real number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {_short(value)} ({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+def check_positive(name: str, value: Any) -> float:
+    """Return ``value`` as a float, or raise unless it is finite and > 0."""
+    value = check_finite_scalar(name, value)
+    if value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return value
+
+
+def check_nonnegative(name: str, value: Any) -> float:
+    """Return ``value`` as a float, or raise unless it is finite and >= 0."""
+    value = check_finite_scalar(name, value)
+    if value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return value
+
+
+def check_interval(
+    name: str, value: Any, lo: float, hi: float, *, closed: tuple[bool, bool] = (False, False)
+) -> float:
+    """Return ``value`` as a float, or raise unless it lies in the interval (lo, hi).
+
+    ``closed`` says whether each end belongs to the interval.
+    """
+    value = check_finite_scalar(name, value)
+    ok_lo = value >= lo if closed[0] else value > lo
+    ok_hi = value <= hi if closed[1] else value < hi
+    if not (ok_lo and ok_hi):
+        left = "[" if closed[0] else "("
+        right = "]" if closed[1] else ")"
+        raise ValueError(f"{name} must lie in {left}{lo:g}, {hi:g}{right}, got {value!r}")
+    return value
+
+
+def check_int(name: str, value: Any, *, minimum: int | None = None) -> int:
+    """Return ``value`` as an int, or raise unless it is an integer >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {_short(value)} ({type(value).__name__})")
+    value = int(value)
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return value
+
+
+def check_array(
+    name: str,
+    value: Any,
+    *,
+    last: tuple[int, ...] | None = None,
+    ndim: int | None = None,
+    allow_nan: bool = False,
+) -> np.ndarray:
+    """Return ``value`` as a float64 array after checking its shape and values.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name used in the error message.
+    value : array_like
+        The argument.
+    last : tuple of int, optional
+        Required trailing shape (leading batch axes are free).
+    ndim : int, optional
+        Required number of dimensions.
+    allow_nan : bool
+        Whether NaN entries are accepted (inf never is).
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a real array, got {_short(value)}") from exc
+    if ndim is not None and arr.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimension(s), got shape {arr.shape}")
+    if last is not None:
+        k = len(last)
+        if arr.ndim < k or arr.shape[arr.ndim - k :] != tuple(last):
+            want = "(..., " + ", ".join(str(n) for n in last) + ")"
+            raise ValueError(f"{name} must have shape {want}, got shape {arr.shape}")
+    bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(
+            f"{name} must be finite, got {arr[idx]!r} at index {idx} (shape {arr.shape})"
+        )
+    return arr

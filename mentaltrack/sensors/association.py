@@ -1,0 +1,141 @@
+"""Data association: keeping the identities of identical cups from frame to frame.
+
+The cups look alike, so a detection carries no name. The robot keeps each cup's
+identity (its *slot*: A, B, C) by visual tracking: each frame's detections are
+matched to the slots' predicted bearings by the assignment of least total
+squared bearing error (all ``m!`` assignments are scored; ``m = 3``). A slot
+matched to no detection, or to one farther than ``gate``, keeps its predicted
+bearing and is marked not visible for that frame.
+
+The identities are given once, at the start, by the experimenter's labelling
+(:func:`label_initial`), exactly as the paper labels the target at location 0.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mentaltrack.dynamics._validation import check_array, check_positive
+from mentaltrack.sensors.camera import Detections
+
+__all__ = ["LabelledObservation", "associate", "label_initial"]
+
+
+@dataclass(frozen=True)
+class LabelledObservation:
+    """Per-cup sensation after data association (slot order = cup identity).
+
+    Attributes
+    ----------
+    bearing : numpy.ndarray, shape (..., m)
+        Bearing of each cup, rad, positive to the right; for a cup not seen this
+        frame, the bearing carried from the prediction.
+    range : numpy.ndarray, shape (..., m)
+        Range of each cup, m; the carried value where not seen.
+    elevation : numpy.ndarray, shape (..., m)
+        Elevation of each cup, rad; the carried value where not seen.
+    visible : numpy.ndarray of bool, shape (..., m)
+        Whether each cup was matched to a detection this frame.
+    """
+
+    bearing: np.ndarray
+    range: np.ndarray
+    elevation: np.ndarray
+    visible: np.ndarray
+
+    @property
+    def n_cups(self) -> int:
+        """Number of cup slots ``m``."""
+        return int(self.bearing.shape[-1])
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def associate(
+    detections: Detections,
+    predicted: LabelledObservation,
+    *,
+    gate: float = math.radians(8.0),
+) -> LabelledObservation:
+    """Match unlabelled detections to cup slots.
+
+    Parameters
+    ----------
+    detections : Detections
+        One frame, arrays of shape (..., m).
+    predicted : LabelledObservation
+        Each slot's predicted sensation for this frame (typically last frame's,
+        shifted by the known gaze rotation), shape (..., m).
+    gate : float
+        Largest bearing error, rad, at which a detection may continue a slot.
+
+    Returns
+    -------
+    LabelledObservation
+        Shape (..., m): matched slots take the detection, the others keep the
+        prediction and are marked not visible.
+    """
+    if not isinstance(detections, Detections):
+        raise TypeError(f"detections must be Detections, got {type(detections).__name__}")
+    if not isinstance(predicted, LabelledObservation):
+        raise TypeError(
+            f"predicted must be a LabelledObservation, got {type(predicted).__name__}"
+        )
+    gate = check_positive("gate", gate)
+    pb = check_array("predicted.bearing", predicted.bearing)
+    m = pb.shape[-1]
+    if detections.bearing.shape != pb.shape:
+        raise ValueError(
+            f"detections and predicted must have the same shape, got {detections.bearing.shape}"
+            f" and {pb.shape}"
+        )
+    perms = np.array(list(itertools.permutations(range(m))))  # (P, m): slot s <- detection p[s]
+    det_b = detections.bearing[..., perms]  # (..., P, m)
+    det_ok = detections.valid[..., perms]
+    err2 = _wrap(det_b - pb[..., None, :]) ** 2
+    # a slot left without a detection costs gate**2; a far match costs the same
+    cost = np.where(det_ok, np.minimum(err2, gate * gate), gate * gate).sum(axis=-1)
+    best = np.argmin(cost, axis=-1)  # (...)
+    choice = perms[best]  # (..., m)
+    take = lambda a: np.take_along_axis(a, choice, axis=-1)  # noqa: E731
+    b, r, e, ok = (take(a) for a in (detections.bearing, detections.range,
+                                     detections.elevation, detections.valid))
+    ok = ok & (_wrap(b - pb) ** 2 < gate * gate)
+    return LabelledObservation(
+        bearing=np.where(ok, b, pb),
+        range=np.where(ok, r, predicted.range),
+        elevation=np.where(ok, e, predicted.elevation),
+        visible=ok,
+    )
+
+
+def label_initial(detections: Detections, true_bearing: Any) -> LabelledObservation:
+    """The experimenter's labelling: give each detection its cup's identity.
+
+    Parameters
+    ----------
+    detections : Detections
+        The first frame, shape (..., m).
+    true_bearing : array_like, shape (..., m)
+        Noise-free bearings of the cups in slot order (from the scene), rad.
+
+    Returns
+    -------
+    LabelledObservation
+        Detections put in slot order; a cup not seen keeps its true bearing and
+        is marked not visible.
+    """
+    tb = check_array("true_bearing", true_bearing)
+    zeros = np.zeros_like(tb)
+    return associate(
+        detections,
+        LabelledObservation(tb, zeros, zeros, np.ones(tb.shape, dtype=bool)),
+        gate=math.radians(20.0),
+    )
