@@ -1,3 +1,5 @@
 """Gaze controllers: proportional servo and CasADi MPC."""
 
-__all__: list[str] = []
+from mentaltrack.controllers.servo import GazeServo
+
+__all__ = ["GazeServo"]
