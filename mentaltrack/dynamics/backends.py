@@ -24,9 +24,21 @@ import numpy as np
 
 __all__ = ["NumpyOps", "CasadiOps", "TorchOps", "ops_for"]
 
-#: Below this magnitude of ``a`` the series ``sin(a)/a = 1 - a**2/6 + a**4/120``
-#: is used; its truncation error (a**6/5040) is below 1e-28 there.
-SINC_SERIES_BELOW = 1e-4
+#: Below this magnitude of ``a`` the Taylor series of ``sin(a)/a`` (to ``a**8``) and of its
+#: derivative (to ``a**7``) are used: their truncation errors (``a**10/39916800`` and
+#: ``a**9/3991680``) are below 1e-24 there, while the closed forms would lose digits to
+#: cancellation.
+SINC_SERIES_BELOW = 1e-2
+
+
+def _sinc_series(a: Any) -> Any:
+    a2 = a * a
+    return 1.0 + a2 * (-1.0 / 6.0 + a2 * (1.0 / 120.0 + a2 * (-1.0 / 5040.0 + a2 / 362880.0)))
+
+
+def _dsinc_series(a: Any) -> Any:
+    a2 = a * a
+    return a * (-1.0 / 3.0 + a2 * (1.0 / 30.0 + a2 * (-1.0 / 840.0 + a2 / 45360.0)))
 
 
 class NumpyOps:
@@ -48,8 +60,7 @@ class NumpyOps:
         a = np.asarray(a, dtype=float)
         small = np.abs(a) < SINC_SERIES_BELOW
         safe = np.where(small, 1.0, a)
-        a2 = a * a
-        return np.where(small, 1.0 - a2 / 6.0 + a2 * a2 / 120.0, np.sin(safe) / safe)
+        return np.where(small, _sinc_series(a), np.sin(safe) / safe)
 
     @staticmethod
     def dsinc(a: Any) -> Any:
@@ -58,9 +69,7 @@ class NumpyOps:
         small = np.abs(a) < SINC_SERIES_BELOW
         safe = np.where(small, 1.0, a)
         return np.where(
-            small,
-            -a / 3.0 + a**3 / 30.0,
-            (safe * np.cos(safe) - np.sin(safe)) / (safe * safe),
+            small, _dsinc_series(a), (safe * np.cos(safe) - np.sin(safe)) / (safe * safe)
         )
 
 
@@ -90,11 +99,9 @@ class CasadiOps:
 
     def sinc(self, a: Any) -> Any:
         ca = self._ca
-        a2 = a * a
-        series = 1.0 - a2 / 6.0 + a2 * a2 / 120.0
         small = ca.fabs(a) < SINC_SERIES_BELOW
         safe = ca.if_else(small, 1.0, a)
-        return ca.if_else(small, series, ca.sin(safe) / safe)
+        return ca.if_else(small, _sinc_series(a), ca.sin(safe) / safe)
 
 
 class TorchOps:
@@ -123,8 +130,7 @@ class TorchOps:
         small = a.abs() < SINC_SERIES_BELOW
         # ``safe`` keeps the unused branch finite so its gradient is not NaN.
         safe = torch.where(small, torch.ones_like(a), a)
-        a2 = a * a
-        return torch.where(small, 1.0 - a2 / 6.0 + a2 * a2 / 120.0, torch.sin(safe) / safe)
+        return torch.where(small, _sinc_series(a), torch.sin(safe) / safe)
 
 
 _NUMPY = NumpyOps()

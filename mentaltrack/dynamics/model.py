@@ -572,5 +572,9 @@ def _join(parts: list[Any], like: Any) -> Any:
     if module.startswith("torch"):
         import torch
 
+        if not parts:  # no landmarks: an empty last axis
+            return like.new_zeros(tuple(like.shape[:-1]) + (0,))
         return torch.stack(torch.broadcast_tensors(*parts), dim=-1)
+    if not parts:
+        return np.zeros(np.shape(like)[:-1] + (0,))
     return np.stack(np.broadcast_arrays(*parts), axis=-1)

@@ -110,7 +110,7 @@ def mental_tracking_trip(
     x = scene.start_state()
     obs = label_initial(camera.observe(x, rng), model.bearing(x))
     state = tracker.reset(obs, x[[TURRET, PAN]], scene.target)
-    locomotion = scene.circle_locomotion(steps, model.dt)
+    locomotion = scene.circle_locomotion(steps, model.dt, model.params)
 
     states, beliefs, rates, ok = [x], [obs.bearing], [], []
     observation: LabelledObservation | None = None

@@ -242,7 +242,9 @@ class ThreeCupsScene:
         x[PAN] = -self.view_angles()[0, self.target]
         return x
 
-    def circle_locomotion(self, steps_per_location: int, dt: float) -> np.ndarray:
+    def circle_locomotion(
+        self, steps_per_location: int, dt: float, params: RobotParams | None = None
+    ) -> np.ndarray:
         """Locomotion commands that drive once round the circle, counter-clockwise.
 
         Parameters
@@ -251,6 +253,9 @@ class ThreeCupsScene:
             Control steps between consecutive locations (>= 1).
         dt : float
             Step length, s.
+        params : RobotParams, optional
+            When given, the speeds are checked against its ``v_max`` and
+            ``omega_max`` (a saturated command would leave the circle).
 
         Returns
         -------
@@ -263,4 +268,9 @@ class ThreeCupsScene:
         dt = check_positive("dt", dt)
         omega = 2.0 * math.pi / self.n_locations / (n * dt)
         v = omega * self.circle_radius
+        if params is not None and (v >= params.v_max or omega >= params.omega_max):
+            raise ValueError(
+                f"steps_per_location={n} with dt={dt:g} needs v={v:.3g} m/s and omega={omega:.3g}"
+                f" rad/s, beyond the limits v_max={params.v_max:g}, omega_max={params.omega_max:g}"
+            )
         return np.tile([v, omega], (self.n_locations * n, 1))
