@@ -52,11 +52,26 @@ class NumpyOps:
 
     @staticmethod
     def clip(a: Any, lo: float, hi: float) -> Any:
+        """Clip ``a`` elementwise to ``[lo, hi]``.
+
+        Parameters
+        ----------
+        a : numpy.ndarray
+            Values, any shape.
+        lo, hi : float
+            Bounds (``inf`` allowed).
+        """
         return np.clip(a, lo, hi)
 
     @staticmethod
     def sinc(a: Any) -> Any:
-        """``sin(a)/a``, exact and smooth through ``a = 0``."""
+        """``sin(a)/a``, exact and smooth through ``a = 0``.
+
+        Parameters
+        ----------
+        a : numpy.ndarray
+            Arguments, rad, any shape.
+        """
         a = np.asarray(a, dtype=float)
         small = np.abs(a) < SINC_SERIES_BELOW
         safe = np.where(small, 1.0, a)
@@ -64,7 +79,13 @@ class NumpyOps:
 
     @staticmethod
     def dsinc(a: Any) -> Any:
-        """Derivative of :meth:`sinc`: ``(a cos a - sin a) / a**2``."""
+        """Derivative of :meth:`sinc`: ``(a cos a - sin a) / a**2``.
+
+        Parameters
+        ----------
+        a : numpy.ndarray
+            Arguments, rad, any shape.
+        """
         a = np.asarray(a, dtype=float)
         small = np.abs(a) < SINC_SERIES_BELOW
         safe = np.where(small, 1.0, a)
@@ -88,6 +109,15 @@ class CasadiOps:
         self.atan2 = casadi.atan2
 
     def clip(self, a: Any, lo: float, hi: float) -> Any:
+        """Clip ``a`` elementwise to ``[lo, hi]`` (an infinite bound is not applied).
+
+        Parameters
+        ----------
+        a : casadi.SX, casadi.MX or casadi.DM
+            Values.
+        lo, hi : float
+            Bounds (``inf`` allowed).
+        """
         ca = self._ca
         if math.isinf(lo) and math.isinf(hi):
             return a
@@ -98,6 +128,13 @@ class CasadiOps:
         return ca.fmin(ca.fmax(a, lo), hi)
 
     def sinc(self, a: Any) -> Any:
+        """``sin(a)/a``, exact and smooth through ``a = 0`` (casadi.SX, casadi.MX or casadi.DM).
+
+        Parameters
+        ----------
+        a : casadi.SX, casadi.MX or casadi.DM
+            Arguments, rad.
+        """
         ca = self._ca
         small = ca.fabs(a) < SINC_SERIES_BELOW
         safe = ca.if_else(small, 1.0, a)
@@ -119,6 +156,15 @@ class TorchOps:
         self.atan2 = torch.atan2
 
     def clip(self, a: Any, lo: float, hi: float) -> Any:
+        """Clip ``a`` elementwise to ``[lo, hi]`` (an infinite bound is not applied).
+
+        Parameters
+        ----------
+        a : torch.Tensor
+            Values.
+        lo, hi : float
+            Bounds (``inf`` allowed).
+        """
         if math.isinf(lo) and math.isinf(hi):
             return a
         return self._torch.clamp(
@@ -126,6 +172,13 @@ class TorchOps:
         )
 
     def sinc(self, a: Any) -> Any:
+        """``sin(a)/a``, exact and smooth through ``a = 0`` (torch.Tensor).
+
+        Parameters
+        ----------
+        a : torch.Tensor
+            Arguments, rad.
+        """
         torch = self._torch
         small = a.abs() < SINC_SERIES_BELOW
         # ``safe`` keeps the unused branch finite so its gradient is not NaN.

@@ -322,21 +322,45 @@ class RobotModel:
         return _join(b + r + e, x)
 
     def bearing(self, x: Any) -> Any:
-        """Bearings of the landmarks, shape (..., m), rad (positive to the right)."""
+        """Bearings of the landmarks, shape (..., m), rad (positive to the right).
+
+        Parameters
+        ----------
+        x : array, shape (..., 6)
+            State.
+        """
         return self.g(x)[..., : self.n_landmarks]
 
     def range(self, x: Any) -> Any:
-        """Planar ranges of the landmarks from the camera axis, shape (..., m), m."""
+        """Planar ranges of the landmarks from the camera axis, shape (..., m), m.
+
+        Parameters
+        ----------
+        x : array, shape (..., 6)
+            State.
+        """
         m = self.n_landmarks
         return self.g(x)[..., m : 2 * m]
 
     def elevation(self, x: Any) -> Any:
-        """Elevations of the landmarks above the optical axis, shape (..., m), rad."""
+        """Elevations of the landmarks above the optical axis, shape (..., m), rad.
+
+        Parameters
+        ----------
+        x : array, shape (..., 6)
+            State.
+        """
         m = self.n_landmarks
         return self.g(x)[..., 2 * m :]
 
     def gaze_direction(self, x: Any) -> Any:
-        """World direction of the optical axis ``theta + turret + pan``, shape (...), rad."""
+        """World direction of the optical axis ``theta + turret + pan``, shape (...), rad.
+
+        Parameters
+        ----------
+        x : array, shape (..., 6)
+            State.
+        """
         x = check_array("x", x, last=(N_STATES,))
         return x[..., THETA] + x[..., TURRET] + x[..., PAN]
 
@@ -366,6 +390,17 @@ class RobotModel:
     def Fx(self, x: Any, u: Any) -> np.ndarray:
         """Jacobian of :meth:`f` with respect to the state, shape (..., 6, 6).
 
+        Parameters
+        ----------
+        x : array_like, shape (..., 6)
+            State.
+        u : array_like, shape (..., 5)
+            Input, broadcast against ``x``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., 6, 6)
+
         Notes
         -----
         :math:`\\partial p_x^+/\\partial\\theta = -v\\,dt\\,\\operatorname{sinc}(a)
@@ -388,6 +423,17 @@ class RobotModel:
 
     def Fu(self, x: Any, u: Any) -> np.ndarray:
         """Jacobian of :meth:`f` with respect to the input, shape (..., 6, 5).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 6)
+            State.
+        u : array_like, shape (..., 5)
+            Input, broadcast against ``x``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., 6, 5)
 
         Notes
         -----
@@ -435,6 +481,15 @@ class RobotModel:
 
     def Hx(self, x: Any) -> np.ndarray:
         """Jacobian of :meth:`g` with respect to the state, shape (..., 3 m, 6).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 6)
+            State.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., 3 m, 6)
 
         Notes
         -----

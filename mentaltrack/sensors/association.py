@@ -63,6 +63,7 @@ def associate(
     predicted: LabelledObservation,
     *,
     gate: float = math.radians(8.0),
+    range_gate: float | None = None,
 ) -> LabelledObservation:
     """Match unlabelled detections to cup slots.
 
@@ -75,6 +76,11 @@ def associate(
         shifted by the known gaze rotation), shape (..., m).
     gate : float
         Largest bearing error, rad, at which a detection may continue a slot.
+    range_gate : float, optional
+        Largest range error, m, at which a detection may continue a slot whose
+        predicted range is known (> 0). At a crossover the two cups' bearings
+        coincide while their ranges differ, so bearings alone cannot tell them
+        apart. ``None`` (default): ranges are not used.
 
     Returns
     -------
@@ -89,6 +95,8 @@ def associate(
             f"predicted must be a LabelledObservation, got {type(predicted).__name__}"
         )
     gate = check_positive("gate", gate)
+    if range_gate is not None:
+        range_gate = check_positive("range_gate", range_gate)
     pb = check_array("predicted.bearing", predicted.bearing)
     m = pb.shape[-1]
     if detections.bearing.shape != pb.shape:
@@ -100,6 +108,10 @@ def associate(
     det_b = detections.bearing[..., perms]  # (..., P, m)
     det_ok = detections.valid[..., perms]
     err2 = _wrap(det_b - pb[..., None, :]) ** 2
+    if range_gate is not None:
+        pr = check_array("predicted.range", predicted.range)[..., None, :]
+        far = (pr > 0) & (np.abs(detections.range[..., perms] - pr) > range_gate)
+        err2 = np.where(far, np.inf, err2)
     # a slot left without a detection costs gate**2; a far match costs the same
     cost = np.where(det_ok, np.minimum(err2, gate * gate), gate * gate).sum(axis=-1)
     best = np.argmin(cost, axis=-1)  # (...)
@@ -108,6 +120,8 @@ def associate(
     b, r, e, ok = (take(a) for a in (detections.bearing, detections.range,
                                      detections.elevation, detections.valid))
     ok = ok & (_wrap(b - pb) ** 2 < gate * gate)
+    if range_gate is not None:
+        ok = ok & ~((predicted.range > 0) & (np.abs(r - predicted.range) > range_gate))
     return LabelledObservation(
         bearing=np.where(ok, b, pb),
         range=np.where(ok, r, predicted.range),

@@ -164,7 +164,13 @@ class Camera:
         )
 
     def tilt_to_level(self, x: Any) -> np.ndarray:
-        """Tilt angle that puts the cups' rims at the image's vertical centre, shape (...), rad."""
+        """Tilt angle that puts the cups' rims at the image's vertical centre, shape (...), rad.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 6)
+            Robot state.
+        """
         x = check_array("x", x, last=(6,))
         m = self.n_cups
         e = self.model.g(x)[..., 2 * m :] + x[..., TILT, None]

@@ -148,7 +148,13 @@ class ThreeCupsScene:
         return wrap_angle(fa[..., None] - np.arctan2(d[..., 1], d[..., 0]))
 
     def cup_ranges(self, points: Any = None) -> np.ndarray:
-        """Distance from each viewpoint to each cup centre, shape (..., 3), m."""
+        """Distance from each viewpoint to each cup centre, shape (..., 3), m.
+
+        Parameters
+        ----------
+        points : array_like, shape (..., 2), optional
+            Viewpoints, m. Defaults to :attr:`locations`.
+        """
         p = self.locations if points is None else np.asarray(points, dtype=float)
         return np.linalg.norm(self.cups - p[..., None, :], axis=-1)
 
@@ -179,6 +185,11 @@ class ThreeCupsScene:
 
         Two cups overlap when the angle between their centres is smaller than
         the sum of their angular radii ``asin(cup_radius / range)``.
+
+        Parameters
+        ----------
+        points : array_like, shape (..., 2), optional
+            Viewpoints, m. Defaults to :attr:`locations`.
         """
         p = self.locations if points is None else np.asarray(points, dtype=float)
         d = self.cups - p[..., None, :]
@@ -216,7 +227,13 @@ class ThreeCupsScene:
 
     # ------------------------------------------------- robot in the scene
     def robot_model(self, params: RobotParams | None = None) -> RobotModel:
-        """The robot model with this scene's cups as its landmarks."""
+        """The robot model with this scene's cups as its landmarks.
+
+        Parameters
+        ----------
+        params : RobotParams, optional
+            Robot parameters (default ``RobotParams()``).
+        """
         return RobotModel(params or RobotParams(), self.cups, self.cup_height)
 
     def rest_state(self, location: int = 0) -> np.ndarray:
@@ -226,6 +243,11 @@ class ThreeCupsScene:
         that driving straight on follows the circle), the turret is turned a
         quarter turn to the left so the gaze faces the centre, and pan and tilt
         are zero.
+
+        Parameters
+        ----------
+        location : int
+            Index of the test location.
         """
         k = check_int("location", location)
         if not 0 <= k < self.n_locations:
