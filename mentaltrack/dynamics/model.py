@@ -2,16 +2,16 @@
 
 State ``x = (px, py, theta, turret, pan, tilt)``:
 
-=========  ==========================================================  =====
-index      meaning                                                     unit
-=========  ==========================================================  =====
-``PX``     base position, world x                                      m
-``PY``     base position, world y                                      m
-``THETA``  base heading, counter-clockwise from world x                rad
-``TURRET`` turret (trunk) angle relative to the base, counter-clockwise rad
-``PAN``    camera pan relative to the turret, counter-clockwise        rad
-``TILT``   camera tilt, up positive                                    rad
-=========  ==========================================================  =====
+==========  ============================================================  =====
+index       meaning                                                       unit
+==========  ============================================================  =====
+``PX``      base position, world x                                        m
+``PY``      base position, world y                                        m
+``THETA``   base heading, counter-clockwise from world x                  rad
+``TURRET``  turret (trunk) angle relative to the base, counter-clockwise  rad
+``PAN``     camera pan relative to the turret, counter-clockwise          rad
+``TILT``    camera tilt, up positive                                      rad
+==========  ============================================================  =====
 
 Input ``u = (v, omega, turret_rate, pan_rate, tilt_rate)`` in m/s and rad/s.
 

@@ -1,0 +1,635 @@
+"""EKF dead reckoning: the cups' positions in the robot's base frame, tracked with filterpy.
+
+The classical reference for what the efference copy buys. The state is the
+positions of the ``m`` cups in the base frame (x forward, y to the left),
+``s = (q_0x, q_0y, ..., q_{m-1}x, q_{m-1}y)``, shape (2 m,). Each step
+
+1. **update** (:meth:`filterpy.kalman.ExtendedKalmanFilter.update`): the cups
+   visible in the current frame correct the estimate with their bearings and
+   ranges, at the head angles the tracker knows (the integral of its own joint
+   commands);
+2. **predict** (:meth:`~filterpy.kalman.ExtendedKalmanFilter.predict`): with an
+   efference copy ``u_m = (v, omega)`` every cup is moved through the exact
+   relative motion of the base (:func:`mentaltrack.dynamics.point_in_next_frame`);
+   the actuation noise of :class:`mentaltrack.sensors.Odometry` enters as process
+   noise. Without one (the robot is carried, stages 1-2) the filter has no idea
+   that the robot moves: the mean stays put and only the covariance grows, so
+   the gaze stays still relative to the body -- egocentric search;
+3. **gaze**: the head is turned to point at the predicted target, within the
+   rate and angle limits, and the belief is the predicted bearing of every cup
+   from the new gaze.
+
+Implementation note: a filterpy filter object is mutable. The tracker keeps one
+private :class:`~filterpy.kalman.ExtendedKalmanFilter` as a *workspace*: at the
+start of every step its ``x`` and ``P`` are set from the (immutable)
+:class:`EKFState` passed in, and everything it uses (``F``, ``B``, ``Q``, ``R``)
+is set before use, so the result depends on the inputs only, never on earlier
+calls. The workspace makes a tracker unsafe to share between threads (use one
+per thread, or processes); it is excluded from the tracker's equality, hash and
+repr.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from itertools import compress
+from typing import Any
+
+import numpy as np
+
+from mentaltrack.dynamics import Abilities, RobotParams
+from mentaltrack.dynamics._validation import (
+    check_array,
+    check_int,
+    check_interval,
+    check_nonnegative,
+    check_positive,
+)
+from mentaltrack.dynamics.backends import SINC_SERIES_BELOW
+from mentaltrack.sensors import Camera, LabelledObservation, Odometry
+from mentaltrack.trackers.base import TrackerStep
+from mentaltrack.trackers.servo import (
+    _check_efference_copy,
+    _check_observation,
+    _integrate_joints,
+    _observation_lists,
+    max_gaze_rate,
+)
+
+__all__ = ["EKFTracker", "EKFState"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+# ----------------------------------------------------------------- the model
+def _relative_motion(
+    q: list[float], v: float, omega: float, dt: float, scale: tuple[float, float] = (1.0, 1.0)
+) -> tuple[float, float, float, float, list[float]]:
+    """Exact one-step motion of fixed points in the base frame, in affine form.
+
+    The unchecked kernel of the EKF's prediction, on Python floats (``m`` is
+    small, so scalar arithmetic beats array calls); a test checks it against
+    :func:`mentaltrack.dynamics.point_in_next_frame` and
+    :func:`mentaltrack.dynamics.point_jacobians`.
+
+    Parameters
+    ----------
+    q : list of float, length 2 m
+        Points in the current base frame, ``(q_0x, q_0y, q_1x, ...)``, m.
+    v : float
+        Forward speed of the base during the step, m/s.
+    omega : float
+        Turning rate of the base during the step, rad/s.
+    dt : float
+        Step length, s.
+    scale : tuple of float
+        Factors applied to the two columns of ``G`` (the noise standard
+        deviations of ``v`` and ``omega``, to get :math:`G\\,\\Sigma_u^{1/2}`).
+
+    Returns
+    -------
+    c, s : float
+        ``cos(omega dt)``, ``sin(omega dt)``: :math:`F_q = R(-\\omega dt) =
+        [[c, s], [-s, c]]`, the same for every point.
+    ox, oy : float
+        The offset :math:`-R(-\\omega dt)\\,d`: :math:`q^+ = F_q q + o`.
+    G : list of float, length 4 m
+        :math:`\\partial q^+ / \\partial (v, \\omega)`, row-major of shape
+        (2 m, 2).
+
+    Notes
+    -----
+    With :math:`a = \\omega dt / 2`, chord length :math:`L = v\\,dt\\,
+    \\operatorname{sinc}(a)` and chord :math:`d = L(\\cos a, \\sin a)`,
+    :math:`q^+ = R(-\\omega dt)(q - d)`: affine in :math:`q` for a known command,
+    so the filter's linear prediction :math:`F s + B` is exact. The noise
+    Jacobian is :math:`\\partial q^+/\\partial v = -R\\,\\partial d/\\partial v` and
+    :math:`\\partial q^+/\\partial\\omega = -R\\,\\partial d/\\partial\\omega +
+    dt\\,R'(q - d)` with :math:`R' = \\partial R(-\\theta)/\\partial\\theta`.
+    """
+    a = 0.5 * dt * omega
+    if abs(a) < SINC_SERIES_BELOW:
+        a2 = a * a
+        s = 1.0 - a2 / 6.0 + a2 * a2 / 120.0
+        ds = -a / 3.0 + a**3 / 30.0
+    else:
+        s = math.sin(a) / a
+        ds = (a * math.cos(a) - math.sin(a)) / (a * a)
+    ca, sa = math.cos(a), math.sin(a)
+    length = v * dt * s
+    dx, dy = length * ca, length * sa
+    th = omega * dt
+    c, sn = math.cos(th), math.sin(th)
+    ox, oy = -(c * dx + sn * dy), -(-sn * dx + c * dy)
+    # d(chord)/dv and d(chord)/domega
+    dvx, dvy = dt * s * ca, dt * s * sa
+    chord_w = 0.5 * dt * v * dt * ds
+    dwx = chord_w * ca - length * sa * 0.5 * dt
+    dwy = chord_w * sa + length * ca * 0.5 * dt
+    kv, kw = scale
+    gv_x, gv_y = -(c * dvx + sn * dvy) * kv, -(-sn * dvx + c * dvy) * kv
+    gw_x, gw_y = -(c * dwx + sn * dwy), -(-sn * dwx + c * dwy)
+    G: list[float] = []
+    for i in range(0, len(q), 2):
+        rx, ry = q[i] - dx, q[i + 1] - dy
+        G += [
+            gv_x,
+            (gw_x + dt * (-sn * rx + c * ry)) * kw,
+            gv_y,
+            (gw_y + dt * (-c * rx - sn * ry)) * kw,
+        ]
+    return c, sn, ox, oy, G
+
+
+def _hx(s: np.ndarray, gaze_in_body: float, idx: tuple[int, ...]) -> np.ndarray:
+    """Measurement ``(bearings, ranges)`` of the cups ``idx``, shape (2 k, 1)."""
+    v = s.ravel().tolist()
+    b, r = [], []
+    for j in idx:
+        qx, qy = v[2 * j], v[2 * j + 1]
+        b.append((gaze_in_body - math.atan2(qy, qx) + _PI) % _TWO_PI - _PI)
+        r.append(math.hypot(qx, qy))
+    return np.array(b + r).reshape(-1, 1)
+
+
+def _h_jacobian(s: np.ndarray, idx: tuple[int, ...]) -> np.ndarray:
+    """Jacobian of :func:`_hx` with respect to the state, shape (2 k, 2 m)."""
+    v = s.ravel().tolist()
+    n, k = len(v), len(idx)
+    H = [0.0] * (2 * k * n)
+    for a, j in enumerate(idx):
+        qx, qy = v[2 * j], v[2 * j + 1]
+        r2 = qx * qx + qy * qy
+        r = math.sqrt(r2)
+        row_b, row_r = a * n + 2 * j, (a + k) * n + 2 * j
+        H[row_b], H[row_b + 1] = qy / r2, -qx / r2
+        H[row_r], H[row_r + 1] = qx / r, qy / r
+    return np.array(H).reshape(2 * k, n)
+
+
+def _wrapped_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+    """Innovation ``z - h(x)`` with the bearing half wrapped to [-pi, pi)."""
+    if z.shape != hx.shape:
+        raise ValueError(f"z must have the shape of h(x) {hx.shape}, got {z.shape}")
+    y = z - hx
+    k = y.shape[0] // 2
+    y[:k] = (y[:k] + _PI) % _TWO_PI - _PI
+    return y
+
+
+def _frozen(a: Any) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+# ----------------------------------------------------------------- the state
+@dataclass(frozen=True, eq=False)
+class EKFState:
+    """Memory of an :class:`EKFTracker` between steps (immutable).
+
+    Parameters
+    ----------
+    mean : numpy.ndarray, shape (2 m,)
+        Estimated cup positions in the base frame for the coming frame,
+        ``(q_0x, q_0y, q_1x, ...)``, m (x forward, y to the left).
+    covariance : numpy.ndarray, shape (2 m, 2 m)
+        Their covariance, m^2 (symmetric positive definite).
+    joints : numpy.ndarray, shape (2,)
+        Turret and pan angles the tracker knows it has (the integral of its own
+        joint-rate commands from the angles given at reset), rad.
+    target : int
+        Slot of the target cup.
+    """
+
+    mean: np.ndarray
+    covariance: np.ndarray
+    joints: np.ndarray
+    target: int
+
+    def __post_init__(self) -> None:
+        mean = check_array("mean", self.mean, ndim=1)
+        n = mean.shape[0]
+        if n == 0 or n % 2:
+            raise ValueError(f"mean must have shape (2 m,) with m >= 1, got shape {mean.shape}")
+        cov = check_array("covariance", self.covariance, ndim=2)
+        if cov.shape != (n, n):
+            raise ValueError(f"covariance must have shape ({n}, {n}), got shape {cov.shape}")
+        if not np.allclose(cov, cov.T, rtol=1e-12, atol=0.0):
+            raise ValueError(f"covariance must be symmetric, got {cov!r}")
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            raise ValueError(f"covariance must be positive definite, got {cov!r}") from None
+        joints = check_array("joints", self.joints, last=(2,), ndim=1)
+        t = check_int("target", self.target, minimum=0)
+        if t >= n // 2:
+            raise ValueError(f"target must be < the number of cups {n // 2}, got {t}")
+        object.__setattr__(self, "mean", _frozen(mean))
+        object.__setattr__(self, "covariance", _frozen(cov))
+        object.__setattr__(self, "joints", _frozen(joints))
+        object.__setattr__(self, "target", t)
+
+    @classmethod
+    def _unchecked(
+        cls, mean: np.ndarray, covariance: np.ndarray, joints: np.ndarray, target: int
+    ) -> EKFState:
+        """Build from arrays the tracker made itself (read-only, right shapes)."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(mean=mean, covariance=covariance, joints=joints, target=target)
+        return obj
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Estimated cup positions in the base frame, shape (m, 2), m."""
+        return self.mean.reshape(-1, 2)
+
+    @property
+    def gaze_in_body(self) -> float:
+        """Known gaze direction relative to the base, turret + pan, rad."""
+        return float(self.joints[0] + self.joints[1])
+
+    def bearings(self) -> np.ndarray:
+        """Bearings of the estimated cup positions from the known gaze, shape (m,), rad.
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
+            ``wrap(gaze_in_body - atan2(q_y, q_x))``, positive to the right.
+        """
+        q = self.positions
+        return (self.gaze_in_body - np.arctan2(q[:, 1], q[:, 0]) + _PI) % _TWO_PI - _PI
+
+
+# --------------------------------------------------------------- the tracker
+@dataclass(frozen=True)
+class EKFTracker:
+    """Dead-reckoning mental tracker: an EKF on the cups' base-frame positions (filterpy).
+
+    Parameters
+    ----------
+    abilities : Abilities
+        The developmental stage (:func:`mentaltrack.dynamics.stage`): which
+        joints serve the gaze (stage 1 the pan only).
+    params : RobotParams
+        The robot: step ``dt``, joint rate and angle limits.
+    odometry : Odometry
+        The actuation noise of the locomotion about its command; its
+        covariance (mapped through the motion Jacobian) is the process noise
+        when an efference copy is given.
+    bearing_noise : float
+        Standard deviation of the camera's bearing measurements, rad (the
+        filter's ``R``); must equal the camera's for a consistent filter.
+    range_noise : float
+        Standard deviation of the camera's range measurements, m.
+    passive_process_std : float
+        Standard deviation per step of each cup coordinate's unmodelled motion
+        when there is no efference copy (the robot is carried), m. It only
+        inflates the covariance; the mean does not move.
+    process_floor : float
+        Variance added to every state coordinate each step, m^2. The default 0
+        adds none: the prediction (a rotation plus a positive semi-definite
+        noise term) and the Joseph-form update keep a positive definite
+        covariance positive definite; a small floor guards long runs without
+        motion noise against round-off.
+    gain : float
+        Fraction of the gaze error towards the predicted target removed per
+        step, in (0, 1]; 1 points straight at it when the rate limit allows.
+    unseen_range : float
+        Range assumed at :meth:`reset` for a cup not seen in the first frame
+        whose carried range is not > 0, m.
+    unseen_std : float
+        Standard deviation of each coordinate of a cup not seen at reset, m.
+    n_cups : int
+        Number of cups ``m``; the state has dimension ``2 m``.
+    name : str
+        Short name used in results.
+
+    Notes
+    -----
+    **Prediction.** With an efference copy :math:`u_m = (v, \\omega)` the state
+    (cups :math:`q_j`) moves exactly as :math:`q_j^+ = R(-\\omega dt)(q_j - d)`
+    (:func:`_relative_motion`), so :math:`F = I_m \\otimes R(-\\omega dt)` and
+
+    .. math::
+
+        P^+ = F P F^T + G\\,\\Sigma_u G^T + \\epsilon I,\\qquad
+        G = \\partial s^+ / \\partial u_m,
+
+    with :math:`\\Sigma_u` = :attr:`Odometry.covariance` and :math:`\\epsilon` =
+    ``process_floor``. Without one, :math:`s^+ = s` and :math:`P^+ = P +
+    (\\sigma_p^2 + \\epsilon) I` (:math:`\\sigma_p` = ``passive_process_std``).
+
+    **Measurement** of a visible cup :math:`j`, with the known gaze in body
+    :math:`\\gamma_b` = turret + pan: bearing :math:`\\operatorname{wrap}
+    (\\gamma_b - \\operatorname{atan2}(q_{jy}, q_{jx}))` (positive to the right)
+    and range :math:`\\|q_j\\|`. Only the :math:`k` visible cups enter: ``z`` is
+    the column :math:`(b, r)` of shape (2 k, 1), ``R`` =
+    diag(:math:`\\sigma_b^2 I_k, \\sigma_r^2 I_k`); the innovation's bearings are
+    wrapped and the covariance update is filterpy's Joseph form
+    :math:`P = (I - KH) P (I - KH)^T + K R K^T`, symmetrised.
+
+    **Gaze.** From the predicted target :math:`q_t^+`: :math:`u_v =
+    \\operatorname{clip}(g\\,\\operatorname{wrap}(\\operatorname{atan2}(q^+_{ty},
+    q^+_{tx}) - \\gamma_b)/dt, \\pm u_{max})`, split into joint rates by the
+    stage's synergy; the new joint angles are integrated as the robot does
+    (rate and angle limits). The belief is :math:`\\operatorname{wrap}
+    (\\gamma_b^+ - \\operatorname{atan2}(q^+_{jy}, q^+_{jx}))` for every cup.
+
+    **Initialisation** from the labelled first frame: :math:`q_j = r_j(\\cos
+    \\beta_j, \\sin\\beta_j)`, :math:`\\beta_j = \\gamma_b - b_j`, with covariance
+    :math:`J\\,\\mathrm{diag}(\\sigma_b^2, \\sigma_r^2) J^T`,
+    :math:`J = \\partial q_j / \\partial (b_j, r_j)`.
+    """
+
+    abilities: Abilities
+    params: RobotParams = field(default_factory=RobotParams)
+    odometry: Odometry = field(default_factory=Odometry)
+    bearing_noise: float = math.radians(0.2)
+    range_noise: float = 0.01
+    passive_process_std: float = 0.03
+    process_floor: float = 0.0
+    gain: float = 1.0
+    unseen_range: float = 1.5
+    unseen_std: float = 1.0
+    n_cups: int = 3
+    name: str = "ekf"
+    _workspace: Any = field(init=False, repr=False, compare=False)
+    _const: Any = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.abilities, Abilities):
+            raise TypeError(f"abilities must be an Abilities, got {type(self.abilities).__name__}")
+        if not isinstance(self.params, RobotParams):
+            raise TypeError(f"params must be a RobotParams, got {type(self.params).__name__}")
+        if not isinstance(self.odometry, Odometry):
+            raise TypeError(f"odometry must be an Odometry, got {type(self.odometry).__name__}")
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        set_("bearing_noise", check_positive("bearing_noise", self.bearing_noise))
+        set_("range_noise", check_positive("range_noise", self.range_noise))
+        set_(
+            "passive_process_std",
+            check_nonnegative("passive_process_std", self.passive_process_std),
+        )
+        set_("process_floor", check_nonnegative("process_floor", self.process_floor))
+        set_("gain", check_interval("gain", self.gain, 0.0, 1.0, closed=(False, True)))
+        set_("unseen_range", check_positive("unseen_range", self.unseen_range))
+        set_("unseen_std", check_positive("unseen_std", self.unseen_std))
+        set_("n_cups", check_int("n_cups", self.n_cups, minimum=1))
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a str, got {self.name!r}")
+
+        from filterpy.kalman import ExtendedKalmanFilter
+
+        m = self.n_cups
+        n = 2 * m
+        workspace = ExtendedKalmanFilter(dim_x=n, dim_z=n)
+        eye = np.eye(n)
+        noise = [
+            np.diag(np.r_[np.full(k, self.bearing_noise**2), np.full(k, self.range_noise**2)])
+            for k in range(m + 1)
+        ]
+        share = self.abilities.body_share if self.abilities.body_rotation else 0.0
+        const = {
+            "R": noise,
+            "eye": eye,
+            "zero_offset": np.zeros((n, 1)),
+            "passive_Q": (self.passive_process_std**2 + self.process_floor) * eye,
+            "floor": self.process_floor * eye if self.process_floor > 0.0 else None,
+            "sigma_u": tuple(np.sqrt(np.diag(self.odometry.covariance)).tolist()),
+            "max_rate": max_gaze_rate(self.abilities, self.params),
+            "share": share,
+            "F_index": np.array(
+                [(i + a) * n + i + b for i in range(0, n, 2) for a in (0, 1) for b in (0, 1)]
+            ),
+        }
+        for value in const.values():  # shared with filterpy: never written in place
+            for a in value if isinstance(value, list) else [value]:
+                if isinstance(a, np.ndarray):
+                    a.setflags(write=False)
+        set_("_workspace", workspace)
+        set_("_const", const)
+
+    @classmethod
+    def from_camera(
+        cls,
+        abilities: Abilities,
+        camera: Camera,
+        odometry: Odometry | None = None,
+        **kwargs: Any,
+    ) -> EKFTracker:
+        """A tracker whose measurement noise and robot are those of ``camera``.
+
+        Parameters
+        ----------
+        abilities : Abilities
+            The developmental stage.
+        camera : Camera
+            Supplies ``bearing_noise``, ``range_noise``, the robot parameters
+            and the number of cups.
+        odometry : Odometry, optional
+            Actuation noise (default ``Odometry()``).
+        **kwargs
+            Further :class:`EKFTracker` parameters.
+
+        Returns
+        -------
+        EKFTracker
+        """
+        if not isinstance(camera, Camera):
+            raise TypeError(f"camera must be a Camera, got {type(camera).__name__}")
+        return cls(
+            abilities,
+            params=camera.model.params,
+            odometry=odometry if odometry is not None else Odometry(),
+            bearing_noise=camera.bearing_noise,
+            range_noise=camera.range_noise,
+            n_cups=camera.n_cups,
+            **kwargs,
+        )
+
+    # ------------------------------------------------------------ protocol
+    def reset(self, observation: LabelledObservation, joints: Any, target: int) -> EKFState:
+        """Initialise the filter from the labelled first frame.
+
+        Parameters
+        ----------
+        observation : LabelledObservation
+            The first frame, shape (m,), cups labelled.
+        joints : array_like, shape (2,)
+            Turret and pan angles at the start, rad.
+        target : int
+            Slot of the target cup.
+
+        Returns
+        -------
+        EKFState
+            Mean from the frame's bearings and ranges, covariance from the
+            camera noise (see Notes of :class:`EKFTracker`).
+        """
+        m = self.n_cups
+        obs = _check_observation("observation", observation, m)
+        j = check_array("joints", joints, last=(2,), ndim=1)
+        t = check_int("target", target, minimum=0)
+        if t >= m:
+            raise ValueError(f"target must be < the number of cups {m}, got {t}")
+        seen = obs.visible
+        r = np.where(obs.range > 0.0, obs.range, self.unseen_range)
+        beta = (j[0] + j[1]) - obs.bearing
+        cb, sb = np.cos(beta), np.sin(beta)
+        mean = np.stack([r * cb, r * sb], axis=-1).reshape(-1)
+        cov = np.zeros((2 * m, 2 * m))
+        var_b, var_r = self.bearing_noise**2, self.range_noise**2
+        for i in range(m):
+            if seen[i]:
+                J = np.array([[r[i] * sb[i], cb[i]], [-r[i] * cb[i], sb[i]]])
+                block = (J * np.array([var_b, var_r])) @ J.T
+            else:
+                block = self.unseen_std**2 * np.eye(2)
+            cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = block
+        cov = 0.5 * (cov + cov.T)
+        return EKFState(mean, cov, j, t)
+
+    def step(
+        self,
+        state: EKFState,
+        efference_copy: np.ndarray | None,
+        observation: LabelledObservation | None,
+    ) -> TrackerStep:
+        """Correct with the visible cups, predict with the efference copy, point the gaze.
+
+        Parameters
+        ----------
+        state : EKFState
+            From :meth:`reset` or the previous step.
+        efference_copy : numpy.ndarray of shape (2,), or None
+            Locomotion ``(v, omega)`` about to be executed, m/s and rad/s;
+            ``None`` when moved passively (no prediction of motion).
+        observation : LabelledObservation or None
+            The current labelled frame, shape (m,), or ``None`` without vision.
+
+        Returns
+        -------
+        TrackerStep
+            ``state`` the predicted :class:`EKFState`; ``belief`` the predicted
+            bearings, shape (m,), rad; ``ok`` False when the update failed (a
+            singular innovation covariance or a non-finite result: the update is
+            then skipped); ``info`` holds ``"covariance"`` (shape (2 m, 2 m))
+            and ``"n_visible"``.
+        """
+        if not isinstance(state, EKFState):
+            raise TypeError(f"state must be an EKFState, got {type(state).__name__}")
+        m = self.n_cups
+        n = 2 * m
+        if state.mean.shape != (n,):
+            raise ValueError(f"state must hold {m} cups, got mean of shape {state.mean.shape}")
+        u_m = _check_efference_copy(efference_copy)
+        seen: tuple[int, ...] = ()
+        if observation is not None:
+            _, b, r, vis = _observation_lists("observation", observation, m)
+            seen = tuple(compress(range(m), vis))
+        out = self._step(state, u_m, b if seen else None, r if seen else None, seen)
+        if out is None:  # the update failed: predict from the prior alone
+            out = self._step(state, u_m, None, None, ())
+            out = TrackerStep(out.state, out.gaze_rate, out.joint_rates, out.belief, False,
+                              out.info)
+        return out
+
+    def _step(
+        self,
+        state: EKFState,
+        u_m: np.ndarray | None,
+        b: list[float] | None,
+        r: list[float] | None,
+        seen: tuple[int, ...],
+    ) -> TrackerStep | None:
+        """Update with the cups ``seen``, predict, point the gaze; None if the update failed."""
+        m = self.n_cups
+        n = 2 * m
+        const = self._const
+        ws = self._workspace
+        turret, pan = state.joints.tolist()
+        gb = turret + pan
+        ws.x = state.mean.reshape(n, 1)
+        ws.P = state.covariance
+        k = len(seen)
+        if k:
+            if k == m:
+                z = b + r
+            else:
+                z = [b[i] for i in seen] + [r[i] for i in seen]
+            z = np.array(z).reshape(2 * k, 1)
+            R = const["R"][k]
+            if z.shape != (2 * k, 1) or R.shape != (2 * k, 2 * k):  # the filterpy boundary
+                raise ValueError(
+                    f"z must be ({2 * k}, 1) and R ({2 * k}, {2 * k}), got {z.shape}, {R.shape}"
+                )
+            try:
+                ws.update(
+                    z, _h_jacobian, _hx, R=R, args=(seen,), hx_args=(gb, seen),
+                    residual=_wrapped_residual,
+                )
+            except (np.linalg.LinAlgError, ZeroDivisionError):  # singular S, a cup at q = 0
+                return None
+        # ---- predict (filterpy's linear predict is exact: the motion is affine)
+        if u_m is None:
+            ws.F = const["eye"]
+            ws.B = const["zero_offset"]
+            ws.Q = const["passive_Q"]
+        else:
+            v, w = u_m.tolist()
+            c, sn, ox, oy, G = _relative_motion(
+                ws.x.ravel().tolist(), v, w, self.params.dt, const["sigma_u"]
+            )
+            F = np.zeros(n * n)
+            F[const["F_index"]] = [c, sn, -sn, c] * m
+            ws.F = F.reshape(n, n)
+            ws.B = np.array([ox, oy] * m).reshape(n, 1)
+            Gs = np.array(G).reshape(n, 2)  # G Sigma_u^(1/2)
+            Q = Gs @ Gs.T
+            if const["floor"] is not None:
+                Q += const["floor"]
+            ws.Q = Q
+        ws.predict(u=1.0)
+        x, P = ws.x, ws.P
+        if x.shape != (n, 1) or P.shape != (n, n):  # the filterpy boundary
+            raise RuntimeError(
+                f"filterpy returned x {x.shape} and P {P.shape}, expected ({n}, 1) and ({n}, {n})"
+            )
+        q = x.ravel().tolist()
+        cov = (P + P.T) * 0.5
+        # a non-finite result can only come from the update (the prediction of a
+        # finite state with a finite command is finite)
+        if not math.isfinite(sum(q) + cov.sum() if k else sum(q)):
+            if k:
+                return None
+            raise FloatingPointError(
+                f"the EKF prediction is not finite (mean {q!r}); state or inputs out of range"
+            )
+        mean = np.array(q)
+        mean.setflags(write=False)
+        cov.setflags(write=False)
+        # ---- gaze at the predicted target
+        t = state.target
+        angles = [math.atan2(q[i + 1], q[i]) for i in range(0, n, 2)]
+        err = (angles[t] - gb + _PI) % _TWO_PI - _PI
+        lim = const["max_rate"]
+        u_v = min(max(self.gain * err / self.params.dt, -lim), lim)
+        turret_rate = const["share"] * u_v
+        pan_rate = u_v - turret_rate
+        rates = np.array([turret_rate, pan_rate])
+        rates.setflags(write=False)
+        joints = _integrate_joints(turret, pan, turret_rate, pan_rate, self.params)
+        gb_new = float(joints[0] + joints[1])
+        belief = np.array([(gb_new - a + _PI) % _TWO_PI - _PI for a in angles])
+        belief.setflags(write=False)
+        return TrackerStep(
+            state=EKFState._unchecked(mean, cov, joints, t),
+            gaze_rate=u_v,
+            joint_rates=rates,
+            belief=belief,
+            ok=True,
+            info={"covariance": cov, "n_visible": k},
+        )
