@@ -4,6 +4,7 @@
 Usage::
 
     python scripts/run_notebooks.py [NOTEBOOK_OR_DIR ...] [--timeout SECONDS]
+    python scripts/run_notebooks.py --check-stored [NOTEBOOK_OR_DIR ...]
 
 With no argument, every ``*.ipynb`` in ``notebooks/`` runs. Each notebook runs
 in a fresh ``python3`` kernel of *this* interpreter (the one running the
@@ -12,6 +13,8 @@ directory a fresh temporary folder (so files a notebook writes land there, not
 in the repository), and ``MPLBACKEND=Agg``. Nothing is written back: the
 notebooks stay as stored, without outputs. A stored notebook that carries
 outputs is reported as an error; ``--strip`` removes them in place instead.
+``--check-stored`` only checks that (no execution): ``scripts/test`` uses it
+after the docs build, which has executed every notebook already.
 
 Exit status: 0 when every notebook ran, 1 otherwise (or when a notebook is
 stored with outputs).
@@ -127,6 +130,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--startup-timeout", type=int, default=120, help="kernel start timeout, s")
     ap.add_argument("--strip", action="store_true", help="strip stored outputs in place and exit")
+    ap.add_argument(
+        "--check-stored",
+        action="store_true",
+        help="only check that the notebooks are stored without outputs (no execution)",
+    )
     args = ap.parse_args(argv)
 
     notebooks = find_notebooks(args.paths)
@@ -142,6 +150,13 @@ def main(argv: list[str] | None = None) -> int:
                 nbformat.write(nb, p)
                 print(f"run_notebooks: stripped {p}")
         return 0
+
+    if args.check_stored:
+        bad = [p for p in notebooks if stored_outputs(nbformat.read(p, as_version=4))]
+        for p in bad:
+            print(f"FAIL {p}: stored with outputs (python scripts/run_notebooks.py --strip {p})")
+        print(f"run_notebooks: {len(notebooks) - len(bad)} stored without outputs, {len(bad)} with")
+        return 1 if bad else 0
 
     failures: list[str] = []
     with tempfile.TemporaryDirectory(prefix="mentaltrack-kernels-") as jp:

@@ -1,3 +1,88 @@
-"""Jordan-Rumelhart forward and inverse models and their distal-teacher training."""
+"""Jordan--Rumelhart forward and inverse models and their distal-teacher training.
 
-__all__: list[str] = []
+The learned half of the library (DESIGN section 2, "Networks"):
+
+- :mod:`~mentaltrack.learners.experience` -- the training experience:
+  locomotion round the cups while the target is visually tracked, per
+  developmental stage, batched over runs (:func:`generate_experience`);
+- :mod:`~mentaltrack.learners.networks` -- the architecture (the paper's
+  6-15-3 forward and 5-15-1 inverse model by default, :class:`NetworkSpec`),
+  the flat weight layout and the input/output :class:`Scaling`;
+- :mod:`~mentaltrack.learners.training` -- :class:`DistalTeacher`, the
+  scikit-learn-style trainer: forward model first on its prediction error,
+  then the inverse model through the frozen forward model, with the paper's
+  stop rule (:class:`StopRule`), many runs in one vectorised computation;
+- :mod:`~mentaltrack.learners.models` -- :class:`LearnedPair`, one run's
+  trained networks (NumPy evaluation, PyTorch modules on demand);
+- :mod:`~mentaltrack.learners.curriculum` -- the stages trained
+  independently, as a curriculum (1 -> 2 -> 3) or all at once
+  (:func:`train_stages`);
+- :mod:`~mentaltrack.learners.io` -- one-file, atomic save and load.
+
+The PyTorch modules :class:`ForwardModel` and :class:`InverseModel` are
+imported on first use (``mentaltrack.learners.ForwardModel``), so importing
+this package does not import PyTorch.
+"""
+
+from typing import Any
+
+from mentaltrack.learners.curriculum import SCHEDULES as CURRICULUM_SCHEDULES
+from mentaltrack.learners.curriculum import StageTraining, train_stages
+from mentaltrack.learners.experience import (
+    Experience,
+    ExperienceConfig,
+    as_seed_sequences,
+    derived_seed,
+    generate_experience,
+)
+from mentaltrack.learners.io import load_pairs, save_pairs
+from mentaltrack.learners.models import LearnedPair, rescale_weights
+from mentaltrack.learners.networks import ACTIVATIONS, Layout, NetworkSpec, Scaling
+from mentaltrack.learners.training import (
+    DISTAL_ERRORS,
+    OPTIMIZERS,
+    SCHEDULES,
+    DistalTeacher,
+    PhaseResult,
+    StopRule,
+    TrainingResult,
+)
+
+__all__ = [
+    "ACTIVATIONS",
+    "CURRICULUM_SCHEDULES",
+    "DISTAL_ERRORS",
+    "OPTIMIZERS",
+    "SCHEDULES",
+    "DistalTeacher",
+    "Experience",
+    "ExperienceConfig",
+    "ForwardModel",
+    "InverseModel",
+    "LearnedPair",
+    "Layout",
+    "NetworkSpec",
+    "PhaseResult",
+    "Scaling",
+    "StageTraining",
+    "StopRule",
+    "TrainingResult",
+    "as_seed_sequences",
+    "derived_seed",
+    "generate_experience",
+    "load_pairs",
+    "rescale_weights",
+    "save_pairs",
+    "train_stages",
+]
+
+_TORCH_NAMES = ("ForwardModel", "InverseModel")
+
+
+def __getattr__(name: str) -> Any:
+    """Import the PyTorch modules on first use."""
+    if name in _TORCH_NAMES:
+        from mentaltrack.learners import _torch
+
+        return getattr(_torch, name)
+    raise AttributeError(f"module 'mentaltrack.learners' has no attribute {name!r}")

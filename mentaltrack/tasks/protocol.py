@@ -67,6 +67,7 @@ def mental_tracking_trip(
     odometry: Odometry | None = None,
     steps_per_location: int = 15,
     vision: bool = False,
+    range_gate: float | None = 0.25,
 ) -> TripResult:
     """Run one three-cups trip with a mental tracker.
 
@@ -90,6 +91,11 @@ def mental_tracking_trip(
     vision : bool
         Whether the camera stays on during the move (visual tracking); the
         paper's test is without (``False``).
+    range_gate : float or None
+        With vision, the largest range error, m, at which a detection may
+        continue a cup's track (:func:`mentaltrack.sensors.associate`): at a
+        crossover two cups share a bearing but not a range, so without it
+        identities can swap. ``None`` associates on bearings alone.
 
     Returns
     -------
@@ -120,7 +126,7 @@ def mental_tracking_trip(
         x = model.f(x, np.concatenate([move.executed, out.joint_rates, [0.0]]))
         if vision:
             predicted = LabelledObservation(out.belief, obs.range, obs.elevation, obs.visible)
-            obs = associate(camera.observe(x, rng), predicted)
+            obs = associate(camera.observe(x, rng), predicted, range_gate=range_gate)
             observation = obs
         state = out.state
         states.append(x)

@@ -35,3 +35,6 @@ __all__ += [
     "integrate_joints",
     "max_gaze_rate",
 ]
+from mentaltrack.trackers.learned import LearnedTracker  # noqa: E402
+
+__all__ += ["LearnedTracker"]

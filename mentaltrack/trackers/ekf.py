@@ -32,7 +32,7 @@ repr.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import compress
 from typing import Any
 
@@ -110,14 +110,14 @@ def _relative_motion(
     dt\\,R'(q - d)` with :math:`R' = \\partial R(-\\theta)/\\partial\\theta`.
     """
     a = 0.5 * dt * omega
+    ca, sa = math.cos(a), math.sin(a)
     if abs(a) < SINC_SERIES_BELOW:
         a2 = a * a
         s = 1.0 - a2 / 6.0 + a2 * a2 / 120.0
         ds = -a / 3.0 + a**3 / 30.0
     else:
-        s = math.sin(a) / a
-        ds = (a * math.cos(a) - math.sin(a)) / (a * a)
-    ca, sa = math.cos(a), math.sin(a)
+        s = sa / a
+        ds = (a * ca - sa) / (a * a)
     length = v * dt * s
     dx, dy = length * ca, length * sa
     th = omega * dt
@@ -134,12 +134,12 @@ def _relative_motion(
     G: list[float] = []
     for i in range(0, len(q), 2):
         rx, ry = q[i] - dx, q[i + 1] - dy
-        G += [
+        G += (
             gv_x,
             (gw_x + dt * (-sn * rx + c * ry)) * kw,
             gv_y,
             (gw_y + dt * (-c * rx - sn * ry)) * kw,
-        ]
+        )
     return c, sn, ox, oy, G
 
 
@@ -183,6 +183,117 @@ def _frozen(a: Any) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
+
+
+_new = object.__new__
+_F64 = np.dtype(np.float64)
+_BOOL = np.dtype(np.bool_)
+_ndarray = np.ndarray
+_PAIR = (2,)
+
+
+def _efference_list(efference_copy: Any) -> list[float] | None:
+    """``None``, or the efference copy ``[v, omega]`` after the public check.
+
+    Fast path for a finite float64 array of shape (2,); anything else goes
+    through :func:`mentaltrack.trackers.servo._check_efference_copy`, which
+    raises ValueError/TypeError on bad input.
+    """
+    if efference_copy is None:
+        return None
+    if (
+        type(efference_copy) is _ndarray
+        and efference_copy.dtype is _F64
+        and efference_copy.shape == _PAIR
+    ):
+        u = efference_copy.tolist()
+        if math.isfinite(u[0] + u[1]):
+            return u
+    return _check_efference_copy(efference_copy).tolist()
+
+
+def _all_seen(observation: Any, shape: tuple[int]) -> list[float] | None:
+    """Fast path: ``bearing + range`` as a list if ``observation`` needs no further checks.
+
+    That is a :class:`LabelledObservation` of float64 bearings and ranges and
+    bool visibilities, all of ``shape``, every cup visible, the values finite
+    and every range > 0. Anything else returns None, for the full check of
+    :func:`mentaltrack.trackers.servo._observation_lists` (which raises on bad
+    input).
+    """
+    if type(observation) is not LabelledObservation:
+        return None
+    b, r, vis = observation.bearing, observation.range, observation.visible
+    if (
+        type(b) is _ndarray and type(r) is _ndarray and type(vis) is _ndarray
+        and b.dtype is _F64 and r.dtype is _F64 and vis.dtype is _BOOL
+        and b.shape == shape and r.shape == shape and vis.shape == shape
+        and False not in vis.tolist()
+    ):
+        ranges = r.tolist()
+        z = b.tolist() + ranges
+        if math.isfinite(sum(z)) and min(ranges) > 0.0:
+            return z
+    return None
+
+
+class _Constants:
+    """What :meth:`EKFTracker.step` needs, computed once from the tracker's parameters.
+
+    Plain attributes on ``__slots__`` (cheaper to read in the inner loop than
+    the frozen dataclass's fields or a dictionary). The arrays are read-only
+    (``R`` is handed to filterpy, which must never write it in place) except
+    the scratch ``F`` of the prediction, which every step with an efference copy
+    fills before use: part of the tracker's private workspace.
+    """
+
+    __slots__ = (
+        "m", "n", "shape", "mean_shape", "all_cups", "R", "passive_Q", "floor", "sigma_u",
+        "max_rate", "share", "gain", "dt", "joint_limits",
+        "F", "F_T", "F_flat", "F_diag", "F_upper", "F_lower",
+    )
+    _VIEWS = ("F_T", "F_flat")
+
+    def __init__(self, tracker: EKFTracker) -> None:
+        m = tracker.n_cups
+        n = 2 * m
+        self.m, self.n, self.shape, self.mean_shape = m, n, (m,), (n,)
+        self.all_cups = tuple(range(m))
+        var_b, var_r = tracker.bearing_noise**2, tracker.range_noise**2
+        self.R = [np.diag(np.r_[np.full(k, var_b), np.full(k, var_r)]) for k in range(m + 1)]
+        eye = np.eye(n)
+        self.passive_Q = (tracker.passive_process_std**2 + tracker.process_floor) * eye
+        self.floor = tracker.process_floor * eye if tracker.process_floor > 0.0 else None
+        for a in [*self.R, self.passive_Q, self.floor]:
+            if a is not None:
+                a.setflags(write=False)
+        self.sigma_u = tuple(np.sqrt(np.diag(tracker.odometry.covariance)).tolist())
+        ab, p = tracker.abilities, tracker.params
+        self.max_rate = max_gaze_rate(ab, p)
+        self.share = ab.body_share if ab.body_rotation else 0.0
+        self.gain = float(tracker.gain)
+        self.dt = p.dt
+        self.joint_limits = (p.dt, p.turret_rate_max, p.pan_rate_max, *p.turret_limits,
+                             *p.pan_limits)
+        # F = I_m (x) [[c, s], [-s, c]]: the diagonal of the flat (n, n) array,
+        # and every other element of the first super- and sub-diagonals
+        self.F_diag = slice(0, n * n, n + 1)
+        self.F_upper = slice(1, n * n, 2 * n + 2)
+        self.F_lower = slice(n, n * n, 2 * n + 2)
+        self.F = np.zeros((n, n))
+        self._views()
+
+    def _views(self) -> None:
+        self.F_T = self.F.T  # views: they follow every write into F
+        self.F_flat = self.F.reshape(-1)
+
+    def __getstate__(self) -> dict:
+        return {k: getattr(self, k) for k in self.__slots__ if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        for k, v in state.items():
+            setattr(self, k, v)
+        self._views()  # a pickled view comes back as a copy: make them views of F again
 
 
 # ----------------------------------------------------------------- the state
@@ -383,34 +494,9 @@ class EKFTracker:
 
         from filterpy.kalman import ExtendedKalmanFilter
 
-        m = self.n_cups
-        n = 2 * m
-        workspace = ExtendedKalmanFilter(dim_x=n, dim_z=n)
-        eye = np.eye(n)
-        noise = [
-            np.diag(np.r_[np.full(k, self.bearing_noise**2), np.full(k, self.range_noise**2)])
-            for k in range(m + 1)
-        ]
-        share = self.abilities.body_share if self.abilities.body_rotation else 0.0
-        const = {
-            "R": noise,
-            "eye": eye,
-            "zero_offset": np.zeros((n, 1)),
-            "passive_Q": (self.passive_process_std**2 + self.process_floor) * eye,
-            "floor": self.process_floor * eye if self.process_floor > 0.0 else None,
-            "sigma_u": tuple(np.sqrt(np.diag(self.odometry.covariance)).tolist()),
-            "max_rate": max_gaze_rate(self.abilities, self.params),
-            "share": share,
-            "F_index": np.array(
-                [(i + a) * n + i + b for i in range(0, n, 2) for a in (0, 1) for b in (0, 1)]
-            ),
-        }
-        for value in const.values():  # shared with filterpy: never written in place
-            for a in value if isinstance(value, list) else [value]:
-                if isinstance(a, np.ndarray):
-                    a.setflags(write=False)
-        set_("_workspace", workspace)
-        set_("_const", const)
+        n = 2 * self.n_cups
+        set_("_workspace", ExtendedKalmanFilter(dim_x=n, dim_z=n))
+        set_("_const", _Constants(self))
 
     @classmethod
     def from_camera(
@@ -519,87 +605,90 @@ class EKFTracker:
             then skipped); ``info`` holds ``"covariance"`` (shape (2 m, 2 m))
             and ``"n_visible"``.
         """
-        if not isinstance(state, EKFState):
+        if type(state) is not EKFState and not isinstance(state, EKFState):
             raise TypeError(f"state must be an EKFState, got {type(state).__name__}")
-        m = self.n_cups
-        n = 2 * m
-        if state.mean.shape != (n,):
-            raise ValueError(f"state must hold {m} cups, got mean of shape {state.mean.shape}")
-        u_m = _check_efference_copy(efference_copy)
+        const = self._const
+        if state.mean.shape != const.mean_shape:
+            raise ValueError(
+                f"state must hold {const.m} cups, got mean of shape {state.mean.shape}"
+            )
+        u = _efference_list(efference_copy)
+        z = None
         seen: tuple[int, ...] = ()
         if observation is not None:
-            _, b, r, vis = _observation_lists("observation", observation, m)
-            seen = tuple(compress(range(m), vis))
-        out = self._step(state, u_m, b if seen else None, r if seen else None, seen)
+            z = _all_seen(observation, const.shape)  # the common case, checked cheaply
+            if z is not None:
+                seen = const.all_cups
+            else:  # the general check (raises on bad input) and selection
+                _, b, r, vis = _observation_lists("observation", observation, const.m)
+                seen = tuple(compress(range(const.m), vis))
+                z = [b[i] for i in seen] + [r[i] for i in seen]
+        out = self._step(state, u, z, seen)
         if out is None:  # the update failed: predict from the prior alone
-            out = self._step(state, u_m, None, None, ())
-            out = TrackerStep(out.state, out.gaze_rate, out.joint_rates, out.belief, False,
-                              out.info)
+            out = replace(self._step(state, u, None, ()), ok=False)
         return out
 
     def _step(
         self,
         state: EKFState,
-        u_m: np.ndarray | None,
-        b: list[float] | None,
-        r: list[float] | None,
+        u: list[float] | None,
+        z: list[float] | None,
         seen: tuple[int, ...],
     ) -> TrackerStep | None:
-        """Update with the cups ``seen``, predict, point the gaze; None if the update failed."""
-        m = self.n_cups
-        n = 2 * m
+        """Update with the cups ``seen``, predict, point the gaze; None if the update failed.
+
+        ``u`` is None or the checked efference copy ``[v, omega]``; ``z`` the
+        checked measurement ``(bearings of seen, ranges of seen)``, a list of
+        ``2 len(seen)`` floats (unused when nothing is seen).
+        """
         const = self._const
-        ws = self._workspace
+        n = const.n
         turret, pan = state.joints.tolist()
         gb = turret + pan
-        ws.x = state.mean.reshape(n, 1)
-        ws.P = state.covariance
         k = len(seen)
-        if k:
-            if k == m:
-                z = b + r
-            else:
-                z = [b[i] for i in seen] + [r[i] for i in seen]
-            z = np.array(z).reshape(2 * k, 1)
-            R = const["R"][k]
-            if z.shape != (2 * k, 1) or R.shape != (2 * k, 2 * k):  # the filterpy boundary
-                raise ValueError(
-                    f"z must be ({2 * k}, 1) and R ({2 * k}, {2 * k}), got {z.shape}, {R.shape}"
-                )
+        if k:  # ---- update (filterpy)
+            ws = self._workspace
+            ws.x = state.mean.reshape(n, 1)
+            ws.P = state.covariance
+            z = np.array(z).reshape(-1, 1)
+            if z.shape[0] != 2 * k:  # the filterpy boundary (R has this shape by construction)
+                raise ValueError(f"z must have shape ({2 * k}, 1), got {z.shape}")
             try:
                 ws.update(
-                    z, _h_jacobian, _hx, R=R, args=(seen,), hx_args=(gb, seen),
+                    z, _h_jacobian, _hx, R=const.R[k], args=(seen,), hx_args=(gb, seen),
                     residual=_wrapped_residual,
                 )
             except (np.linalg.LinAlgError, ZeroDivisionError):  # singular S, a cup at q = 0
                 return None
-        # ---- predict (filterpy's linear predict is exact: the motion is affine)
-        if u_m is None:
-            ws.F = const["eye"]
-            ws.B = const["zero_offset"]
-            ws.Q = const["passive_Q"]
+            x, P = ws.x, ws.P
+            if x.shape != (n, 1) or P.shape != (n, n):  # the filterpy boundary
+                raise RuntimeError(
+                    f"filterpy returned x {x.shape} and P {P.shape}, expected ({n}, 1) and"
+                    f" ({n}, {n})"
+                )
+            q = x.ravel().tolist()
         else:
-            v, w = u_m.tolist()
-            c, sn, ox, oy, G = _relative_motion(
-                ws.x.ravel().tolist(), v, w, self.params.dt, const["sigma_u"]
-            )
-            F = np.zeros(n * n)
-            F[const["F_index"]] = [c, sn, -sn, c] * m
-            ws.F = F.reshape(n, n)
-            ws.B = np.array([ox, oy] * m).reshape(n, 1)
+            P = state.covariance
+            q = state.mean.tolist()
+        # ---- predict: s+ = F s + o, P+ = F P F^T + Q (exact: the motion is affine)
+        if u is None:
+            P = P + const.passive_Q
+        else:
+            c, sn, ox, oy, G = _relative_motion(q, u[0], u[1], const.dt, const.sigma_u)
+            for i in range(0, n, 2):
+                qx, qy = q[i], q[i + 1]
+                q[i], q[i + 1] = c * qx + sn * qy + ox, -sn * qx + c * qy + oy
+            F = const.F_flat  # the scratch F, filled before use
+            F[const.F_diag] = c
+            F[const.F_upper] = sn
+            F[const.F_lower] = -sn
+            P = const.F @ P @ const.F_T
             Gs = np.array(G).reshape(n, 2)  # G Sigma_u^(1/2)
-            Q = Gs @ Gs.T
-            if const["floor"] is not None:
-                Q += const["floor"]
-            ws.Q = Q
-        ws.predict(u=1.0)
-        x, P = ws.x, ws.P
-        if x.shape != (n, 1) or P.shape != (n, n):  # the filterpy boundary
-            raise RuntimeError(
-                f"filterpy returned x {x.shape} and P {P.shape}, expected ({n}, 1) and ({n}, {n})"
-            )
-        q = x.ravel().tolist()
-        cov = (P + P.T) * 0.5
+            P += Gs @ Gs.T
+            if const.floor is not None:
+                P += const.floor
+        cov = P + P.T
+        cov *= 0.5
         # a non-finite result can only come from the update (the prediction of a
         # finite state with a finite command is finite)
         if not math.isfinite(sum(q) + cov.sum() if k else sum(q)):
@@ -608,28 +697,34 @@ class EKFTracker:
             raise FloatingPointError(
                 f"the EKF prediction is not finite (mean {q!r}); state or inputs out of range"
             )
-        mean = np.array(q)
-        mean.setflags(write=False)
         cov.setflags(write=False)
         # ---- gaze at the predicted target
         t = state.target
-        angles = [math.atan2(q[i + 1], q[i]) for i in range(0, n, 2)]
-        err = (angles[t] - gb + _PI) % _TWO_PI - _PI
-        lim = const["max_rate"]
-        u_v = min(max(self.gain * err / self.params.dt, -lim), lim)
-        turret_rate = const["share"] * u_v
+        err = (math.atan2(q[2 * t + 1], q[2 * t]) - gb + _PI) % _TWO_PI - _PI
+        lim = const.max_rate
+        u_v = min(max(const.gain * err / const.dt, -lim), lim)
+        turret_rate = const.share * u_v
         pan_rate = u_v - turret_rate
-        rates = np.array([turret_rate, pan_rate])
-        rates.setflags(write=False)
-        joints = _integrate_joints(turret, pan, turret_rate, pan_rate, self.params)
-        gb_new = float(joints[0] + joints[1])
-        belief = np.array([(gb_new - a + _PI) % _TWO_PI - _PI for a in angles])
-        belief.setflags(write=False)
-        return TrackerStep(
-            state=EKFState._unchecked(mean, cov, joints, t),
-            gaze_rate=u_v,
-            joint_rates=rates,
-            belief=belief,
-            ok=True,
-            info={"covariance": cov, "n_visible": k},
+        # the joints integrated as the robot does (servo._integrate_joints, inlined)
+        dt, rt_max, rp_max, lo_t, hi_t, lo_p, hi_p = const.joint_limits
+        rt = -rt_max if turret_rate < -rt_max else (rt_max if turret_rate > rt_max else turret_rate)
+        rp = -rp_max if pan_rate < -rp_max else (rp_max if pan_rate > rp_max else pan_rate)
+        jt = turret + rt * dt
+        jp = pan + rp * dt
+        jt = lo_t if jt < lo_t else (hi_t if jt > hi_t else jt)
+        jp = lo_p if jp < lo_p else (hi_p if jp > hi_p else jp)
+        gb_new = jt + jp
+        belief = [
+            (gb_new - math.atan2(q[i + 1], q[i]) + _PI) % _TWO_PI - _PI for i in range(0, n, 2)
+        ]
+        # one read-only array, handed out as views: (mean, joints, joint rates, belief)
+        out = np.array(q + [jt, jp, turret_rate, pan_rate] + belief)
+        out.setflags(write=False)
+        new_state = _new(EKFState)
+        new_state.__dict__.update(mean=out[:n], covariance=cov, joints=out[n : n + 2], target=t)
+        result = _new(TrackerStep)  # as EKFState._unchecked: values computed here, frozen
+        result.__dict__.update(
+            state=new_state, gaze_rate=u_v, joint_rates=out[n + 2 : n + 4], belief=out[n + 4 :],
+            ok=True, info={"covariance": cov, "n_visible": k},
         )
+        return result

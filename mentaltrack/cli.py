@@ -1,0 +1,266 @@
+"""The ``mentaltrack`` command line.
+
+``mentaltrack reproduce --out DIR [--runs N] [--seed S] [--trackers learned,ekf,mpc] [--quick]``
+runs the paper's three-cups experiment end to end and writes ``DIR/summary.json``,
+``DIR/choices.csv``, ``DIR/figure5.png``, ``DIR/figure6.png``, ``DIR/figure7.png``
+and ``DIR/trackers.png``; finished runs are kept in ``DIR/runs/`` and a rerun
+skips them. ``mentaltrack variants --out DIR`` runs the beyond-the-paper
+experiments (curriculum, active/passive locomotion with and without vision, a
+landmark cup).
+
+Bad arguments give a one-line error on stderr and exit code 2, before any work
+and without writing anything. This module imports nothing heavy at its top, so
+``mentaltrack --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+__all__ = ["main", "build_parser"]
+
+_BACKENDS = ("loky", "threading", "multiprocessing", "dask", "ray")
+_DEFAULT_TRACKERS = "learned,ekf,mpc"  # kept equal to experiment.TRACKER_NAMES (a test checks)
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line: ``mentaltrack ...: error: ...``."""
+
+    def error(self, message: str) -> None:  # noqa: D401 - argparse's hook
+        """Print a one-line error and exit with status 2.
+
+        Parameters
+        ----------
+        message : str
+            The error.
+        """
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class _UsageError(Exception):
+    """A bad argument found after parsing (reported like argparse's errors)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mentaltrack``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        With the subcommands ``reproduce`` and ``variants``.
+    """
+    parser = _Parser(
+        prog="mentaltrack",
+        description="Mental tracking (Hiraki, Sashima & Phillips): the three-cups experiment "
+        "with learned, EKF and MPC trackers.",
+    )
+    from mentaltrack import __version__
+
+    parser.add_argument("--version", action="version", version=f"mentaltrack {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    def common(p: argparse.ArgumentParser, runs_default: str) -> None:
+        p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+        p.add_argument("--runs", type=int, default=None, metavar="N",
+                       help=f"runs (seeds) per tracker and stage (default {runs_default})")
+        p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default 0)")
+        p.add_argument("--trackers", default=_DEFAULT_TRACKERS, metavar="NAMES",
+                       help=f"comma-separated trackers (default {_DEFAULT_TRACKERS}; "
+                       "also: servo)")
+        p.add_argument("--quick", action="store_true",
+                       help="the CI smoke run: 2 runs, short trips, small training budget")
+        p.add_argument("--jobs", type=int, default=None, metavar="N",
+                       help="parallel jobs (default: all local cores; with --quick, 1: "
+                       "the smoke run is too small to pay for starting workers)")
+        p.add_argument("--backend", default=None, choices=_BACKENDS,
+                       help="joblib backend (default loky; dask and ray need the "
+                       "'distributed' extra or ray)")
+        p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="with --backend dask: address of a running Dask scheduler "
+                       "(default: start a local cluster)")
+        p.add_argument("--no-progress", dest="progress", action="store_false",
+                       help="hide the progress bars")
+
+    rep = sub.add_parser(
+        "reproduce",
+        help="run the paper's three-cups experiment and write its figures",
+        description="Train and test every tracker in stages 1-3 and write summary.json, "
+        "choices.csv, figure5.png, figure6.png, figure7.png and trackers.png. Resumable: "
+        "finished runs are kept in DIR/runs/ and skipped by a rerun.",
+    )
+    common(rep, "10")
+    var = sub.add_parser(
+        "variants",
+        help="run the beyond-the-paper experiments (curriculum, locomotion x vision, landmark)",
+        description="Curriculum (staged vs all abilities at once), active vs passive "
+        "locomotion with and without vision during the move, and a distinctive landmark cup; "
+        "writes variants.json and variants.png. Resumable like reproduce.",
+    )
+    common(var, "10")
+    return parser
+
+
+def _check_args(args: argparse.Namespace) -> dict:
+    """Validate the parsed arguments; return what the command needs (no heavy import)."""
+    from mentaltrack.tasks.experiment import EXTRA_TRACKER_NAMES, TRACKER_NAMES
+
+    names = [n.strip() for n in args.trackers.split(",")]
+    known = TRACKER_NAMES + EXTRA_TRACKER_NAMES
+    if not all(names):
+        raise _UsageError(f"argument --trackers: empty name in {args.trackers!r}")
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise _UsageError(
+            f"argument --trackers: unknown tracker {bad[0]!r} (choose from {', '.join(known)})"
+        )
+    if len(set(names)) != len(names):
+        raise _UsageError(f"argument --trackers: repeated name in {args.trackers!r}")
+    if args.runs is not None and args.runs <= 0:
+        raise _UsageError(f"argument --runs: must be >= 1, got {args.runs}")
+    if args.seed < 0:
+        raise _UsageError(f"argument --seed: must be >= 0, got {args.seed}")
+    if args.jobs is not None and args.jobs == 0:
+        raise _UsageError("argument --jobs: must be a non-zero integer (-1 for all cores), got 0")
+    if args.scheduler is not None and args.backend != "dask":
+        raise _UsageError("argument --scheduler: only with --backend dask")
+    if args.backend == "dask":
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise _UsageError(
+                "argument --backend: dask needs the 'distributed' extra "
+                "(pip install 'mentaltrack[distributed]')"
+            ) from None
+    if args.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise _UsageError(
+                "argument --backend: ray is not installed (pip install ray)"
+            ) from None
+    out = args.out
+    if not out:
+        raise _UsageError("argument --out: must be a folder, got ''")
+    _check_writable(out)
+    return {"trackers": tuple(names)}
+
+
+def _check_writable(out: str) -> None:
+    """Fail unless ``out`` is or can be made a writable folder; create nothing."""
+    from mentaltrack.tasks.experiment import check_output_dir
+
+    try:
+        check_output_dir(out, create=False)
+    except (ValueError, TypeError) as exc:
+        raise _UsageError(f"argument --out: {exc}") from None
+
+
+def _config(args: argparse.Namespace, trackers: tuple) -> object:
+    from mentaltrack.tasks.experiment import ExperimentConfig
+
+    changes: dict = {"seed": args.seed, "trackers": trackers}
+    if args.runs is not None:
+        changes["runs"] = args.runs
+    return ExperimentConfig.quick(**changes) if args.quick else ExperimentConfig(**changes)
+
+
+def _backend_context(args: argparse.Namespace) -> object:
+    """Start what the chosen backend needs; return a context manager that stops it."""
+    import contextlib
+
+    stack = contextlib.ExitStack()
+    if args.backend == "dask":
+        from distributed import Client, LocalCluster
+
+        if args.scheduler:
+            client = Client(args.scheduler)
+        else:
+            workers = args.jobs if args.jobs and args.jobs > 0 else os.cpu_count() or 1
+            cluster = stack.enter_context(
+                LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None)
+            )
+            client = Client(cluster)
+        stack.enter_context(client)
+    elif args.backend == "ray":
+        from ray.util.joblib import register_ray
+
+        register_ray()
+    return stack
+
+
+def _report(result: object, out: str) -> str:
+    lines = []
+    for name, by_stage in result.summaries.items():  # type: ignore[attr-defined]
+        cells = [
+            f"stage {k}: correct {s.correct.mean:.0%}, egocentric {s.agree_egocentric.mean:.0%}"
+            for k, s in by_stage.items()
+        ]
+        lines.append(f"  {name:8s} " + "; ".join(cells))
+    computed = len(result.computed)  # type: ignore[attr-defined]
+    total = len(result.records)  # type: ignore[attr-defined]
+    head = (f"mentaltrack: wrote {out} ({computed} of {total} runs computed, "
+            f"{total - computed} reused)")
+    return "\n".join([head, *lines])
+
+
+def _run(args: argparse.Namespace, checked: dict) -> int:
+    config = _config(args, checked["trackers"])
+    if args.jobs is None and args.quick and args.backend is None:
+        args.jobs = 1
+    with _backend_context(args):
+        if args.command == "reproduce":
+            from mentaltrack.tasks.experiment import reproduce
+
+            result = reproduce(config, args.out, n_jobs=args.jobs, backend=args.backend,
+                               progress=args.progress)
+            print(_report(result, args.out))
+        else:
+            from mentaltrack.tasks.variants import run_variants, write_variants
+
+            res = run_variants(config, args.out, n_jobs=args.jobs, backend=args.backend,
+                               progress=args.progress)
+            write_variants(res, args.out)
+            print(f"mentaltrack: wrote {os.path.join(args.out, 'variants.json')} and "
+                  f"variants.png ({len(res.rows)} rows)")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``mentaltrack`` with the given arguments.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 on success, 2 for bad arguments, 130 when interrupted.
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a parse error (already printed)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    sub = f"mentaltrack {args.command}"
+    try:
+        checked = _check_args(args)
+    except _UsageError as exc:
+        print(f"{sub}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _run(args, checked)
+    except KeyboardInterrupt:
+        print(f"{sub}: interrupted; finished runs are kept in "
+              f"{os.path.join(args.out, 'runs')} - rerun the same command to resume",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""The learned mental tracker: the Jordan--Rumelhart networks run as an internal simulation.
+
+:class:`LearnedTracker` is the paper's figure 4. Its belief is the bearings
+the forward model predicts; each step
+
+1. the input bearings are the observation's for the cups seen in this frame,
+   and the belief for the others (all of them without vision);
+2. the locomotion input is the efference copy when the robot produces its own
+   locomotion, zeros otherwise (passive transport, or no copy given);
+3. the inverse model gives the gaze command ``u_v = I(y, u_m)`` (clipped to
+   what the stage's synergy can realise);
+4. the forward model predicts the bearings after the step,
+   ``y+ = F(y, u_m, u_v)`` -- the next belief;
+5. the command is split over turret and pan by the stage's synergy.
+
+Without vision the tracker thus *mentally* tracks the target, exactly as it
+learnt to track it visually. The networks are a
+:class:`~mentaltrack.learners.LearnedPair` (NumPy, no PyTorch at run time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mentaltrack.dynamics import Abilities, RobotParams
+from mentaltrack.dynamics._validation import check_array, check_int
+from mentaltrack.learners import LearnedPair
+from mentaltrack.sensors import LabelledObservation
+from mentaltrack.trackers.base import TrackerStep
+from mentaltrack.trackers.servo import max_gaze_rate
+
+__all__ = ["LearnedTracker", "LearnedTrackerState"]
+
+
+def _wrap(a: Any) -> Any:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _frozen(a: Any) -> np.ndarray:
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class LearnedTrackerState:
+    """Memory of a :class:`LearnedTracker` between steps (immutable).
+
+    Parameters
+    ----------
+    belief : numpy.ndarray, shape (m,)
+        Believed bearing of every cup for the coming frame, rad, positive to
+        the right (slot order = cup identity).
+    target : int
+        Slot of the target cup.
+    """
+
+    belief: np.ndarray
+    target: int
+
+    def __post_init__(self) -> None:
+        b = check_array("belief", self.belief, ndim=1)
+        t = check_int("target", self.target, minimum=0)
+        if t >= b.shape[0]:
+            raise ValueError(f"target must be < the number of cups {b.shape[0]}, got {t}")
+        object.__setattr__(self, "belief", _frozen(b))
+        object.__setattr__(self, "target", t)
+
+
+def _check_observation(name: str, obs: Any, m: int) -> LabelledObservation:
+    if not isinstance(obs, LabelledObservation):
+        raise TypeError(f"{name} must be a LabelledObservation, got {type(obs).__name__}")
+    b = check_array(f"{name}.bearing", obs.bearing, ndim=1)
+    if b.shape != (m,):
+        raise ValueError(f"{name}.bearing must have shape ({m},), got {b.shape}")
+    vis = np.asarray(obs.visible)
+    if vis.shape != (m,) or vis.dtype != np.bool_:
+        raise ValueError(f"{name}.visible must be a bool array of shape ({m},), got {vis!r}")
+    return LabelledObservation(b, np.asarray(obs.range, dtype=float),
+                               np.asarray(obs.elevation, dtype=float), vis.copy())
+
+
+@dataclass(frozen=True, eq=False)
+class LearnedTracker:
+    """Mental tracker running a trained forward/inverse pair (the paper's figure 4).
+
+    Parameters
+    ----------
+    pair : LearnedPair
+        The trained networks of one run.
+    abilities : Abilities, optional
+        The stage the tracker acts in (which joints serve the gaze; whether an
+        efference copy reaches the networks). Default: the abilities the pair
+        was trained in.
+    params : RobotParams, optional
+        Robot rate limits for clipping the gaze command (default
+        ``RobotParams()``).
+    name : str
+        Name in results.
+
+    Notes
+    -----
+    The networks were trained to centre the cup in slot ``pair.target``. A
+    different ``target`` at :meth:`reset` is served by relabelling the slots
+    cyclically (slot ``j`` of the tracker is slot ``(j - target +
+    pair.target) mod m`` of the networks), which is exact when the cups form
+    a regular polygon and the experience is rotation-invariant about their
+    centre, as the three-cups scene and the default experience are.
+    """
+
+    pair: LearnedPair
+    abilities: Abilities | None = None
+    params: RobotParams | None = None
+    name: str = "learned"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.pair, LearnedPair):
+            raise TypeError(f"pair must be a LearnedPair, got {type(self.pair).__name__}")
+        ab = self.pair.abilities if self.abilities is None else self.abilities
+        if not isinstance(ab, Abilities):
+            raise TypeError(f"abilities must be an Abilities or None, got {type(ab).__name__}")
+        params = RobotParams() if self.params is None else self.params
+        if not isinstance(params, RobotParams):
+            raise TypeError(f"params must be a RobotParams or None, got {type(params).__name__}")
+        if not isinstance(self.name, str) or not self.name:
+            raise TypeError(f"name must be a non-empty str, got {self.name!r}")
+        object.__setattr__(self, "abilities", ab)
+        object.__setattr__(self, "params", params)
+        object.__setattr__(self, "_u_max", max_gaze_rate(ab, params))
+
+    @property
+    def n_cups(self) -> int:
+        """Number of cups ``m``."""
+        return self.pair.n_cups
+
+    def _order(self, target: int) -> np.ndarray:
+        m = self.n_cups
+        return (np.arange(m) - self.pair.target + target) % m
+
+    def reset(self, observation: LabelledObservation, joints: Any, target: int
+              ) -> LearnedTrackerState:
+        """Start from the labelled first frame.
+
+        Parameters
+        ----------
+        observation : LabelledObservation
+            The first frame, shape (m,), cups labelled.
+        joints : array_like, shape (2,)
+            Turret and pan angles at the start, rad (checked; the networks do
+            not use proprioception).
+        target : int
+            Slot of the target cup.
+
+        Returns
+        -------
+        LearnedTrackerState
+            Belief = the frame's bearings (a cup not seen keeps the frame's
+            carried bearing).
+        """
+        m = self.n_cups
+        obs = _check_observation("observation", observation, m)
+        check_array("joints", joints, last=(2,), ndim=1)
+        t = check_int("target", target, minimum=0)
+        if t >= m:
+            raise ValueError(f"target must be < the number of cups {m}, got {t}")
+        return LearnedTrackerState(obs.bearing, t)
+
+    def step(
+        self,
+        state: LearnedTrackerState,
+        efference_copy: np.ndarray | None,
+        observation: LabelledObservation | None,
+    ) -> TrackerStep:
+        """One step of (mental or visual) tracking.
+
+        Parameters
+        ----------
+        state : LearnedTrackerState
+            From :meth:`reset` or the previous step.
+        efference_copy : numpy.ndarray of shape (2,), or None
+            Locomotion ``(v, omega)`` about to be executed, m/s and rad/s;
+            ``None`` when moved passively. Given to the networks only if the
+            abilities say the locomotion is self-produced.
+        observation : LabelledObservation or None
+            The current labelled frame, shape (m,), or ``None`` without vision.
+
+        Returns
+        -------
+        TrackerStep
+            ``state`` a new :class:`LearnedTrackerState`; ``belief`` the
+            forward model's bearings after this step, shape (m,); ``info``
+            holds ``"clipped"`` (whether the command hit the gaze-rate limit)
+            and ``"n_visible"``.
+        """
+        if not isinstance(state, LearnedTrackerState):
+            raise TypeError(f"state must be a LearnedTrackerState, got {type(state).__name__}")
+        m = self.n_cups
+        if state.belief.shape != (m,):
+            raise ValueError(f"state must hold {m} cups, got belief of shape "
+                             f"{state.belief.shape}")
+        if efference_copy is None:
+            u_m = np.zeros(2)
+        else:
+            ec = check_array("efference_copy", efference_copy, last=(2,), ndim=1)
+            u_m = self.abilities.efference_copy(ec)
+        y = state.belief
+        n_visible = 0
+        if observation is not None:
+            obs = _check_observation("observation", observation, m)
+            y = np.where(obs.visible, obs.bearing, y)
+            n_visible = int(obs.visible.sum())
+        order = self._order(state.target)
+        y_net = y[order]
+        raw = float(self.pair.command(y_net, u_m))
+        u_v = float(np.clip(raw, -self._u_max, self._u_max))
+        pred = self.pair.predict_bearings(y_net, u_m, u_v)
+        belief = np.empty(m)
+        belief[order] = pred
+        belief = _frozen(_wrap(belief))
+        rates = np.asarray(self.abilities.joint_rates(u_v), dtype=float)
+        return TrackerStep(
+            state=LearnedTrackerState(belief, state.target),
+            gaze_rate=u_v,
+            joint_rates=rates,
+            belief=belief,
+            ok=True,
+            info={"clipped": raw != u_v, "n_visible": n_visible},
+        )

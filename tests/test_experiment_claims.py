@@ -1,0 +1,58 @@
+"""The paper's result with the library's trackers, at the default configuration.
+
+The classical references (EKF dead reckoning, MPC) must search egocentrically
+without an efference copy (stages 1-2) and allocentrically with one (stage 3),
+over the default 10 runs. The learned tracker's check needs its training and
+is marked slow. :func:`paper_claims` itself is checked on made-up summaries.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from mentaltrack.tasks.experiment import ExperimentConfig, run_experiment
+from mentaltrack.tasks.scoring import paper_claims
+
+
+def _summary(correct3=0.97, ego12=0.9, correct12=0.35, name="ekf"):
+    stage12 = {"agree_egocentric": ego12, "correct": correct12}
+    return {
+        "egocentric_rate_geometry": 0.35,
+        "trackers": {name: {"stage1": stage12, "stage2": stage12,
+                            "stage3": {"correct": correct3, "agree_egocentric": 0.3}}},
+    }
+
+
+def test_claims_pass_and_fail_where_they_should():
+    assert all(c.ok for c in paper_claims(_summary()))
+    assert [c.ok for c in paper_claims(_summary(correct3=0.94))] == [True] * 4 + [False]
+    assert paper_claims(_summary(correct3=0.80, name="learned"))[-1].ok
+    assert not paper_claims(_summary(correct3=0.74, name="learned"))[-1].ok
+    bad = paper_claims(_summary(ego12=0.84, correct12=0.46))
+    assert [c.ok for c in bad] == [False, False, False, False, True]
+    assert paper_claims(_summary(correct12=0.25))[1].ok  # within 10 points, inclusive
+    with pytest.raises(TypeError, match="summary"):
+        paper_claims({"x": 1})
+
+
+@pytest.mark.parametrize("tracker", ["ekf", "mpc"])
+def test_classical_trackers_reproduce_the_paper_at_the_defaults(tracker):
+    cfg = ExperimentConfig(trackers=(tracker,))
+    res = run_experiment(cfg, n_jobs=1)
+    claims = paper_claims(res.summary_dict())
+    assert len(claims) == 5
+    assert all(c.ok for c in claims), [c for c in claims if not c.ok]
+
+
+@pytest.mark.slow
+def test_learned_tracker_reproduces_the_paper_at_the_defaults():
+    import importlib.util
+
+    from mentaltrack.tasks.experiment import tracker_specs
+
+    if importlib.util.find_spec("mentaltrack.trackers.learned") is None:
+        pytest.skip("the learned tracker is not available")
+    assert tracker_specs()["learned"].train is not None
+    res = run_experiment(ExperimentConfig(trackers=("learned",)))
+    claims = paper_claims(res.summary_dict())
+    assert all(c.ok for c in claims), [c for c in claims if not c.ok]
