@@ -3,8 +3,9 @@
 Clones the repository's committed ``HEAD`` into a temporary folder and runs the
 clone's own ``scripts/bootstrap`` there, which must build a new ``.venv`` inside
 the clone (never reusing the outer one) from nothing but the committed files;
-then checks that the installed package imports and that the ``mentaltrack``
-console script answers ``--help``.
+then checks that the installed package imports, that the ``mentaltrack``
+console script answers ``--help``, and that the README's main-job command
+``./scripts/reproduce`` (with ``--quick``) writes every output.
 
 It takes about a minute (a full install; pip's cache helps where it can), so it
 runs only when ``MENTALTRACK_CLONE_TEST=1`` or ``CI=true`` is set;
@@ -103,3 +104,9 @@ def test_bootstrap_on_a_fresh_clone(tmp_path: Path) -> None:
         pytest.skip("bootstrap and import checked; mentaltrack/cli.py is not committed yet")
     help_text = _run([str(clone / ".venv" / "bin" / "mentaltrack"), "--help"], clone, env, 120)
     assert "reproduce" in help_text, help_text
+    # The README's main-job command, as a user types it (quick, to stay inside CI's budget).
+    out = _run(["./scripts/reproduce", "--quick", "--no-progress"], clone, env, timeout=600)
+    results = clone / "results"
+    for name in ("summary.json", "choices.csv", "figure5.png", "figure6.png", "figure7.png",
+                 "trackers.png"):
+        assert (results / name).is_file(), f"./scripts/reproduce wrote no {name}:\n{out[-3000:]}"
