@@ -1,8 +1,6 @@
-"""Gaze controllers: proportional servo and CasADi MPC."""
+"""Gaze controllers: the proportional servo and the CasADi MPC."""
 
+from mentaltrack.controllers.mpc import GazeMPC, MPCSolution, MPCWarmStart
 from mentaltrack.controllers.servo import GazeServo
 
-__all__ = ["GazeServo"]
-from mentaltrack.controllers.mpc import GazeMPC, MPCSolution, MPCWarmStart  # noqa: E402
-
-__all__ += ["GazeMPC", "MPCSolution", "MPCWarmStart"]
+__all__ = ["GazeServo", "GazeMPC", "MPCSolution", "MPCWarmStart"]

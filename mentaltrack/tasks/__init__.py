@@ -1,12 +1,14 @@
-"""The three-cups task: scene geometry, protocol, experiments and scoring."""
+"""The three-cups task: scene geometry, protocol, experiments and scoring.
 
-from mentaltrack.tasks.scene import CUP_LABELS, ThreeCupsScene
+- :class:`ThreeCupsScene` -- cups, test locations, egocentric predictions (``scene``);
+- :func:`mental_tracking_trip` -- the closed loop of one test trip (``protocol``);
+- :func:`choose`, :func:`summarise_choices` -- choices and their summaries (``scoring``);
+- :class:`ExperimentConfig`, :func:`run_experiment`, :func:`reproduce` -- the
+  resumable sweep over trackers, stages and runs (``experiment``);
+- :func:`run_variants` -- the beyond-the-paper variants (``variants``).
+"""
 
-__all__ = ["ThreeCupsScene", "CUP_LABELS"]
-from mentaltrack.tasks.protocol import TripResult, mental_tracking_trip  # noqa: E402
-
-__all__ += ["TripResult", "mental_tracking_trip"]
-from mentaltrack.tasks.experiment import (  # noqa: E402
+from mentaltrack.tasks.experiment import (
     ExperimentConfig,
     ExperimentResult,
     RunRecord,
@@ -14,10 +16,16 @@ from mentaltrack.tasks.experiment import (  # noqa: E402
     reproduce,
     run_experiment,
 )
-from mentaltrack.tasks.scoring import Rate, StageSummary, choose, summarise_choices  # noqa: E402
-from mentaltrack.tasks.variants import Variant, run_variants, variant_grid  # noqa: E402
+from mentaltrack.tasks.protocol import TripResult, mental_tracking_trip
+from mentaltrack.tasks.scene import CUP_LABELS, ThreeCupsScene
+from mentaltrack.tasks.scoring import Rate, StageSummary, choose, summarise_choices
+from mentaltrack.tasks.variants import Variant, run_variants, variant_grid
 
-__all__ += [
+__all__ = [
+    "ThreeCupsScene",
+    "CUP_LABELS",
+    "TripResult",
+    "mental_tracking_trip",
     "Rate",
     "StageSummary",
     "choose",

@@ -1,40 +1,42 @@
-"""Mental trackers: one protocol, three implementations over one model."""
+"""Mental trackers: one protocol, three implementations over one model.
+
+- :class:`MentalTracker` / :class:`TrackerStep` -- the protocol (``base``);
+- :class:`LearnedTracker` -- the Jordan-Rumelhart forward/inverse pair (``learned``);
+- :class:`EKFTracker` -- EKF dead reckoning of the cups in the base frame (``ekf``);
+- :class:`MPCTracker` -- the analytic model with an MPC gaze controller (``mpc``);
+- :class:`ServoTracker` -- the proportional-servo baseline (``servo``);
+- :func:`compare_forward` / :func:`compare_inverse` -- learned models against the
+  analytic model and the MPC on the same states (``compare``).
+"""
 
 from mentaltrack.trackers.base import MentalTracker, TrackerStep
-
-__all__ = ["MentalTracker", "TrackerStep"]
-from mentaltrack.trackers.mpc import (  # noqa: E402
-    MPCTracker,
-    MPCTrackerState,
-    match_cups,
-    resect_state,
-)
-
-__all__ += ["MPCTracker", "MPCTrackerState", "match_cups", "resect_state"]
-from mentaltrack.trackers.compare import (  # noqa: E402
+from mentaltrack.trackers.compare import (
     ForwardComparison,
     InverseComparison,
     compare_forward,
     compare_inverse,
 )
+from mentaltrack.trackers.ekf import EKFState, EKFTracker
+from mentaltrack.trackers.learned import LearnedTracker
+from mentaltrack.trackers.mpc import MPCTracker, MPCTrackerState, match_cups, resect_state
+from mentaltrack.trackers.servo import ServoState, ServoTracker, integrate_joints, max_gaze_rate
 
-__all__ += ["ForwardComparison", "InverseComparison", "compare_forward", "compare_inverse"]
-from mentaltrack.trackers.ekf import EKFState, EKFTracker  # noqa: E402
-from mentaltrack.trackers.servo import (  # noqa: E402
-    ServoState,
-    ServoTracker,
-    integrate_joints,
-    max_gaze_rate,
-)
-
-__all__ += [
+__all__ = [
+    "MentalTracker",
+    "TrackerStep",
+    "LearnedTracker",
     "EKFTracker",
     "EKFState",
+    "MPCTracker",
+    "MPCTrackerState",
+    "match_cups",
+    "resect_state",
     "ServoTracker",
     "ServoState",
     "integrate_joints",
     "max_gaze_rate",
+    "ForwardComparison",
+    "InverseComparison",
+    "compare_forward",
+    "compare_inverse",
 ]
-from mentaltrack.trackers.learned import LearnedTracker  # noqa: E402
-
-__all__ += ["LearnedTracker"]
