@@ -239,9 +239,10 @@ class DistalTeacher:
         Adam's denominator guard (> 0).
     batch_size : int
         Samples per training step (>= 1); the paper's online learning is 1.
-        The default 64 averages the camera noise of the targets enough for the
+        The default 32 averages the camera noise of the targets enough for the
         forward model to learn the locomotion's effect to a fraction of a
-        percent within the budget.
+        percent within the budget (64 scored about the same on the three-cups
+        test and cost twice the time: ``benchmarks/bench_training.py``).
     forward_stop, inverse_stop : StopRule
         Stop rules of the two networks (the paper's numbers by default).
     distal_error : {"predicted", "performance"}
@@ -315,7 +316,7 @@ class DistalTeacher:
         momentum: float = 0.9,
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
-        batch_size: int = 64,
+        batch_size: int = 32,
         forward_stop: StopRule | None = None,
         inverse_stop: StopRule | None = None,
         distal_error: str = "predicted",
