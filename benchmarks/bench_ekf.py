@@ -15,12 +15,20 @@ of the tracker (so the difference is the tracker's own work):
     efference copy by the exact relative-motion model (the part of the work a
     filterpy user of this model cannot avoid).
 
-The tracker's step adds argument checks, the gaze command, the joint
-integration, the belief, the symmetrised read-only covariance and the
-immutable results. Target: ``EKFTracker.step`` <= 1.5x the bare baseline.
+The tracker's step calls the same ``update`` (filterpy's, with the same three
+functions) and computes the linear prediction itself (the motion model is
+affine); it adds the argument checks, the motion model, the gaze command, the
+joint integration, the belief, the symmetrised read-only covariance and the
+immutable results. Before timing, the tracker's step is checked to give the
+numbers of ``bare + motion model`` (the same problem). Every call of every side
+starts from the same state, so all rounds do identical work.
+
+Target: ``EKFTracker.step`` <= 1.5x the bare baseline, judged on the best round
+of each (the least disturbed by other processes); the median round is printed
+too.
 
 Run as ``python benchmarks/bench_ekf.py`` (``--repeat``/``--number`` change the
-sampling: best of ``repeat`` rounds of ``number`` calls).
+sampling: ``repeat`` interleaved rounds of ``number`` calls each).
 """
 
 from __future__ import annotations
@@ -89,16 +97,17 @@ def _baselines(tracker, state, obs, u_m):
 
     def bare():
         ekf.x, ekf.P = x0, P0
-        ekf.F, ekf.Q = F_fixed, Q_fixed
+        ekf.F, ekf.B, ekf.Q = F_fixed, 0, Q_fixed
         ekf.predict()
         ekf.update(z, _h_jacobian, _hx, R=R, args=(idx,), hx_args=(gb, idx),
                    residual=_wrapped_residual)
 
     def bare_model():
+        """Update, then the exact motion model through F, B, Q and filterpy's predict."""
         ekf.x, ekf.P = x0, P0
         ekf.update(z, _h_jacobian, _hx, R=R, args=(idx,), hx_args=(gb, idx),
                    residual=_wrapped_residual)
-        c, sn, ox, oy, G = _relative_motion(ekf.x.ravel().tolist(), v, w, dt, scale)
+        c, sn, ox, oy, G, _ = _relative_motion(ekf.x.ravel().tolist(), v, w, dt, scale)
         F = np.zeros(n * n)
         F[F_index] = [c, sn, -sn, c] * m
         ekf.F = F.reshape(n, n)
@@ -106,6 +115,7 @@ def _baselines(tracker, state, obs, u_m):
         Gs = np.array(G).reshape(n, 2)
         ekf.Q = Gs @ Gs.T
         ekf.predict(u=1.0)
+        return ekf.x, ekf.P
 
     def bare_predict():
         ekf.x, ekf.P = x0, P0
@@ -116,15 +126,27 @@ def _baselines(tracker, state, obs, u_m):
     return bare, bare_model, bare_predict
 
 
-def _best(funs, repeat: int, number: int) -> list[float]:
-    """Best time per call of each function, their rounds interleaved."""
+def _same_problem(tracker, state, obs, u_m, bare_model) -> None:
+    """The tracker's step and ``bare + motion model`` compute the same estimate."""
+    out = tracker.step(state, u_m, obs)
+    x, P = bare_model()
+    scale = float(np.abs(P).max())
+    if not (
+        np.allclose(out.state.mean, x.ravel(), rtol=0, atol=1e-12)
+        and np.allclose(out.state.covariance, 0.5 * (P + P.T), rtol=0, atol=1e-12 * scale)
+    ):
+        raise RuntimeError("the tracker and the filterpy baseline solve different problems")
+
+
+def _timings(funs, repeat: int, number: int) -> list[np.ndarray]:
+    """Time per call of each function in each of ``repeat`` interleaved rounds, s."""
     for f in funs:
         f()
     times = [[] for _ in funs]
     for _ in range(repeat):
         for f, t in zip(funs, times, strict=True):
-            t.append(timeit.timeit(f, number=number))
-    return [min(t) / number for t in times]
+            t.append(timeit.timeit(f, number=number) / number)
+    return [np.array(t) for t in times]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -134,26 +156,34 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     tracker, state, obs, u_m = _problem()
     bare, bare_model, bare_predict = _baselines(tracker, state, obs, u_m)
+    _same_problem(tracker, state, obs, u_m, bare_model)
     step_obs = lambda: tracker.step(state, u_m, obs)  # noqa: E731
     step_blind = lambda: tracker.step(state, u_m, None)  # noqa: E731
-    t_step, t_bare, t_model, t_blind, t_pred = _best(
+    t_step, t_bare, t_model, t_blind, t_pred = _timings(
         [step_obs, bare, bare_model, step_blind, bare_predict], args.repeat, args.number
     )
     us = 1e6
+
+    def row(label: str, t: np.ndarray, tracker_t: np.ndarray | None = None) -> str:
+        """Best and median time; with ``tracker_t``, the tracker's time over this one."""
+        text = f"  {label:42s} {t.min() * us:7.1f} us (median {np.median(t) * us:7.1f})"
+        if tracker_t is not None:
+            text += (f"   ratio {tracker_t.min() / t.min():5.2f}x"
+                     f" (median {np.median(tracker_t) / np.median(t):5.2f}x)")
+        return text
+
+    print(f"{args.repeat} interleaved rounds of {args.number} calls: best round (median round)")
     print("EKF step, 3 cups, all visible (state dim 6, measurement dim 6)")
-    print(f"  EKFTracker.step(state, u_m, observation)   {t_step * us:7.1f} us")
-    print(f"  filterpy bare predict() + update()          {t_bare * us:7.1f} us"
-          f"   ratio {t_step / t_bare:5.2f}x")
-    print(f"  filterpy bare + motion model (F, B, Q)      {t_model * us:7.1f} us"
-          f"   ratio {t_step / t_model:5.2f}x")
+    print(row("EKFTracker.step(state, u_m, observation)", t_step))
+    print(row("filterpy bare predict() + update()", t_bare, t_step))
+    print(row("filterpy bare + motion model (F, B, Q)", t_model, t_step))
     print("EKF step without an observation (predict only)")
-    print(f"  EKFTracker.step(state, u_m, None)           {t_blind * us:7.1f} us")
-    print(f"  filterpy bare predict()                     {t_pred * us:7.1f} us"
-          f"   ratio {t_blind / t_pred:5.2f}x")
-    ratio = t_step / t_bare
+    print(row("EKFTracker.step(state, u_m, None)", t_blind))
+    print(row("filterpy bare predict()", t_pred, t_blind))
+    ratio = t_step.min() / t_bare.min()
     verdict = "met" if ratio <= TARGET else "NOT met"
     print(f"target: EKFTracker.step <= {TARGET}x filterpy bare predict + update: "
-          f"{verdict} ({ratio:.2f}x)")
+          f"{verdict} ({ratio:.2f}x; median round {np.median(t_step) / np.median(t_bare):.2f}x)")
     return 0
 
 

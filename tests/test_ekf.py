@@ -52,7 +52,13 @@ from mentaltrack.trackers import (
     integrate_joints,
     max_gaze_rate,
 )
-from mentaltrack.trackers.ekf import _h_jacobian, _hx, _relative_motion, _wrapped_residual
+from mentaltrack.trackers.ekf import (
+    _cup_kernels,
+    _h_jacobian,
+    _hx,
+    _relative_motion,
+    _wrapped_residual,
+)
 
 M = 3
 
@@ -66,23 +72,40 @@ finite = dict(allow_nan=False, allow_infinity=False)
 
 
 @given(
-    q=st.lists(st.floats(-3.0, 3.0, **finite), min_size=6, max_size=6),
+    q=st.integers(1, 5).flatmap(  # m cups: the per-cup code is generated for each m
+        lambda m: st.lists(st.floats(-3.0, 3.0, **finite), min_size=2 * m, max_size=2 * m)
+    ),
     v=st.floats(-0.5, 0.5, **finite),
     omega=st.one_of(st.floats(-1.0, 1.0, **finite), st.floats(-1e-6, 1e-6, **finite)),
     dt=st.floats(0.01, 0.5, **finite),
     scale=st.tuples(st.floats(0.1, 2.0, **finite), st.floats(0.1, 2.0, **finite)),
 )
 def test_relative_motion_kernel_equals_point_in_next_frame_and_jacobians(q, v, omega, dt, scale):
-    c, s, ox, oy, G = _relative_motion(q, v, omega, dt, scale)
-    pts = np.array(q).reshape(M, 2)
+    c, s, ox, oy, G, moved = _relative_motion(q, v, omega, dt, scale)
+    m = len(q) // 2
+    pts = np.array(q).reshape(m, 2)
     rot = np.array([[c, s], [-s, c]])
     want = point_in_next_frame(pts, [v, omega], dt)
     np.testing.assert_allclose(pts @ rot.T + [ox, oy], want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.array(moved).reshape(m, 2), want, rtol=0, atol=1e-12)
     Fq, Fm = point_jacobians(pts, [v, omega], dt)
-    for j in range(M):
+    for j in range(m):
         np.testing.assert_allclose(Fq[j], rot, rtol=0, atol=1e-14)
-    got = np.array(G).reshape(M, 2, 2) / np.array(scale)
+    got = np.array(G).reshape(m, 2, 2) / np.array(scale)
     np.testing.assert_allclose(got, Fm, rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 6])
+def test_cup_kernels_belief_is_the_wrapped_bearing(m):
+    rng = np.random.default_rng(m)
+    q = rng.uniform(-3.0, 3.0, 2 * m)
+    q[:2] = [-1.0, 0.0]  # atan2 = pi: the wrap boundary
+    gaze = rng.uniform(-7.0, 7.0)
+    got = _cup_kernels(m).belief(q.tolist(), gaze)
+    np.testing.assert_allclose(got, wrap(gaze - np.arctan2(q[1::2], q[0::2])), rtol=0, atol=1e-15)
+    assert all(-math.pi <= b < math.pi for b in got)
+    with pytest.raises(ValueError, match="m"):
+        _cup_kernels(0)
 
 
 @pytest.mark.parametrize("idx", [(0,), (1,), (2,), (0, 1), (0, 2), (1, 2), (0, 1, 2)])
@@ -158,7 +181,8 @@ def reference_step(tracker: EKFTracker, state: EKFState, ec, obs):
     """The EKF equations of the tracker's docstring, written directly in NumPy."""
     dt = tracker.params.dt
     motion, measure = _casadi_models(dt)
-    n = 2 * M
+    m = tracker.n_cups
+    n = 2 * m
     x = np.array(state.mean, dtype=float)
     P = np.array(state.covariance, dtype=float)
     turret, pan = state.joints
@@ -189,7 +213,7 @@ def reference_step(tracker: EKFTracker, state: EKFState, ec, obs):
         F = np.zeros((n, n))
         G = np.zeros((n, 2))
         x_next = np.zeros(n)
-        for j in range(M):
+        for j in range(m):
             qn, jq, ju = (np.array(a) for a in motion(x[2 * j : 2 * j + 2], ec))
             x_next[2 * j : 2 * j + 2] = qn.ravel()
             F[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = jq
@@ -212,9 +236,10 @@ def reference_step(tracker: EKFTracker, state: EKFState, ec, obs):
     return x, P, joints, u_v, rates, belief
 
 
-def _random_case(seed: int):
-    """A random tracker, state, efference copy and (partial) observation."""
+def _random_case(seed: int, m: int = M):
+    """A random tracker of ``m`` cups, state, efference copy and (partial) observation."""
     rng = np.random.default_rng(seed)
+    M = m  # the module's M, for this case
     tracker = EKFTracker(
         stage(1 + seed % 3),
         odometry=Odometry(rng.uniform(0.001, 0.05), rng.uniform(0.001, 0.05)),
@@ -223,6 +248,7 @@ def _random_case(seed: int):
         passive_process_std=rng.uniform(0.0, 0.05),
         process_floor=[0.0, 1e-9][seed % 2],
         gain=rng.uniform(0.2, 1.0),
+        n_cups=M,
     )
     ang = rng.uniform(-2.5, 2.5, M)
     r = rng.uniform(0.6, 2.5, M)
@@ -239,11 +265,13 @@ def _random_case(seed: int):
         ec = np.array([rng.uniform(-0.45, 0.45), omega])
     visible = [np.ones(M, bool), np.zeros(M, bool), np.array([True, False, True]),
                np.array([False, True, False]), np.array([False, False, True])][seed % 5]
+    if M != 3:
+        visible = [np.ones(M, bool), np.zeros(M, bool), np.arange(M) % 2 == 0][seed // 3 % 3]
     gb = joints.sum()
     q = mean.reshape(M, 2) + rng.normal(size=(M, 2)) * 0.05
     bearing = wrap(gb - np.arctan2(q[:, 1], q[:, 0]))
     if seed % 6 == 1:  # observed across the +-pi cut from the prediction
-        bearing = wrap(bearing + 2 * math.pi - 1e-9) + 2 * math.pi * np.array([1, -1, 1])
+        bearing = wrap(bearing + 2 * math.pi - 1e-9) + 2 * math.pi * (-1.0) ** np.arange(M)
     obs = None
     if seed % 3 != 2:
         obs = LabelledObservation(bearing, np.hypot(q[:, 0], q[:, 1]), np.zeros(M), visible)
@@ -264,6 +292,22 @@ def test_step_equals_direct_numpy_ekf(seed):
     np.testing.assert_allclose(out.joint_rates, rates, rtol=0, atol=1e-10)
     np.testing.assert_allclose(out.belief, belief, rtol=0, atol=1e-10)
     assert out.info["n_visible"] == (0 if obs is None else int(obs.visible.sum()))
+    assert out.state.validate() is out.state  # built unchecked, but a valid state
+
+
+@pytest.mark.parametrize(  # all / none / every other cup seen, with and without motion
+    "m, seed", [(1, 1), (1, 4), (2, 7), (2, 13), (4, 7), (4, 10), (5, 25), (5, 2)]
+)
+def test_step_equals_direct_numpy_ekf_for_other_numbers_of_cups(m, seed):
+    tracker, state, ec, obs = _random_case(seed, m)
+    out = tracker.step(state, ec, obs)
+    x, P, joints, u_v, rates, belief = reference_step(tracker, state, ec, obs)
+    assert out.ok and out.state.mean.shape == (2 * m,) and out.belief.shape == (m,)
+    np.testing.assert_allclose(out.state.mean, x, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(out.state.covariance, P, rtol=0, atol=1e-10 * np.abs(P).max())
+    np.testing.assert_allclose(out.state.joints, joints, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out.belief, belief, rtol=0, atol=1e-10)
+    assert out.state.validate() is out.state
 
 
 def test_bearing_may_be_given_modulo_two_pi():
@@ -387,6 +431,7 @@ def _monte_carlo_nees(n_runs: int, steps: int, noise_scale: float = 1.0) -> np.n
             P = state.covariance
             assert np.array_equal(P, P.T), "covariance not symmetric"
             np.linalg.cholesky(P)  # raises unless positive definite
+            state.validate()  # the constructor's checks, on the state as the step built it
             assert np.array_equal(state.joints, x[[TURRET, PAN]]), "head angles drifted"
             e = state.mean - _true_positions(x, scene.cups)
             nees[run, n] = e @ np.linalg.solve(P, e)
@@ -521,6 +566,103 @@ def test_ekf_rejects_bad_arguments():
         EKFState(np.zeros(5), np.eye(5), np.zeros(2), 0)
 
 
+@pytest.mark.parametrize("seed", [1, 2, 5, 10, 13, 22])
+def test_fast_argument_checks_give_the_full_checks_results(seed):
+    """float64 arrays take the fast path; lists and float32 the full checks: same numbers."""
+    tracker, state, ec, obs = _random_case(seed)
+    want = tracker.step(state, ec, obs)
+    slow_ec = None if ec is None else ec.tolist()
+    slow_obs = None
+    if obs is not None:
+        slow_obs = LabelledObservation(obs.bearing.tolist(), obs.range.tolist(),
+                                       obs.elevation.tolist(), obs.visible.copy())
+    got = tracker.step(state, slow_ec, slow_obs)
+    for a, b in ((got.state.mean, want.state.mean), (got.state.covariance, want.state.covariance),
+                 (got.state.joints, want.state.joints), (got.belief, want.belief),
+                 (got.joint_rates, want.joint_rates)):
+        assert np.array_equal(a, b)
+    if obs is not None:  # float32 arrays: the full checks convert them exactly
+        obs32 = LabelledObservation(obs.bearing.astype(np.float32), obs.range.astype(np.float32),
+                                    obs.elevation, obs.visible)
+        obs64 = LabelledObservation(obs32.bearing.astype(float), obs32.range.astype(float),
+                                    obs.elevation, obs.visible)
+        assert np.array_equal(tracker.step(state, ec, obs32).state.covariance,
+                              tracker.step(state, ec, obs64).state.covariance)
+
+
+@pytest.mark.parametrize(
+    "ec, match",
+    [
+        (np.array([0.1, np.nan]), "efference_copy"),
+        (np.array([np.inf, 0.1]), "efference_copy"),
+        (np.array([0.1, 0.2, 0.3]), "efference_copy"),
+        (np.array([[0.1, 0.2]]), "efference_copy"),
+        (np.array([0.1, -np.inf]), "efference_copy"),
+    ],
+)
+def test_bad_efference_copy_raises_whatever_its_dtype(ec, match):
+    tracker, state, _, obs = _random_case(10)
+    for bad in (ec, ec.astype(np.float32)):
+        with pytest.raises(ValueError, match=match):
+            tracker.step(state, bad, obs)
+
+
+def test_bad_observation_raises_on_the_fast_path_too():
+    tracker, state, ec, _ = _random_case(10)
+    good = dict(bearing=np.zeros(3), range=np.ones(3), elevation=np.zeros(3),
+                visible=np.ones(3, bool))
+    cases = [
+        (dict(range=np.array([1.0, np.inf, 1.0])), "observation.range"),
+        (dict(bearing=np.array([0.0, 0.0, -np.inf])), "observation.bearing"),
+        (dict(range=np.array([1.0, -1.0, 1.0])), "observation.range"),
+        (dict(visible=np.ones(3, np.int8)), "observation.visible"),
+        (dict(visible=np.ones(4, bool)), "observation.visible"),
+        (dict(bearing=np.zeros((1, 3))), "observation.bearing"),
+    ]
+    for change, match in cases:
+        obs = LabelledObservation(**{**good, **change})
+        with pytest.raises(ValueError, match=match):
+            tracker.step(state, ec, obs)
+    # a cup not seen may carry a zero range (the full path; still accepted)
+    unseen = LabelledObservation(**{**good, "range": np.array([1.0, 0.0, 1.0]),
+                                    "visible": np.array([True, False, True])})
+    assert tracker.step(state, ec, unseen).info["n_visible"] == 2
+
+
+def test_step_results_are_read_only_and_fresh():
+    tracker, state, ec, obs = _random_case(10)
+    a = tracker.step(state, ec, obs)
+    arrays = (a.state.mean, a.state.covariance, a.state.joints, a.joint_rates, a.belief)
+    for arr in arrays:
+        assert not arr.flags.writeable
+        with pytest.raises(ValueError):
+            arr[...] = 0.0
+    b = tracker.step(state, ec, obs)  # a second step neither shares nor changes them
+    for x, y in zip(arrays, (b.state.mean, b.state.covariance, b.state.joints, b.joint_rates,
+                             b.belief), strict=True):
+        assert np.array_equal(x, y) and not np.shares_memory(x, y)
+    assert a.info["covariance"] is a.state.covariance
+
+
+def test_validate_rejects_what_the_constructor_rejects():
+    tracker, state, ec, obs = _random_case(10)
+    out = tracker.step(state, ec, obs).state
+    assert out.validate() is out
+    bad_cov = out.covariance.copy()
+    bad_cov[0, 0] = -1.0
+    bad_cov.setflags(write=False)
+    for change, match in [
+        (dict(covariance=bad_cov), "positive definite"),
+        (dict(mean=np.r_[out.mean[:-1], np.nan]), "mean"),
+        (dict(target=3), "target"),
+        (dict(joints=np.zeros(2)), "joints must be read-only"),
+    ]:
+        broken = object.__new__(EKFState)
+        object.__setattr__(broken, "__dict__", {**vars(out), **change})
+        with pytest.raises(ValueError, match=match):
+            broken.validate()
+
+
 def test_from_camera_takes_the_camera_noise_and_robot():
     scene = ThreeCupsScene()
     model = scene.robot_model(RobotParams(dt=0.05))
@@ -532,13 +674,18 @@ def test_from_camera_takes_the_camera_noise_and_robot():
         EKFTracker.from_camera(stage(3), model)
 
 
-def test_tracker_pickles_and_compares_by_parameters():
-    tracker, state, ec, obs = _random_case(4)
+@pytest.mark.parametrize("seed", [4, 5, 10])  # no motion; motion, no frame; motion and frame
+def test_tracker_pickles_and_compares_by_parameters(seed):
+    tracker, state, ec, obs = _random_case(seed)
+    tracker.step(state, ec, obs)  # a used workspace is pickled too
     clone = pickle.loads(pickle.dumps(tracker))
     assert clone == tracker and hash(clone) == hash(tracker)
-    a, b = tracker.step(state, ec, obs), clone.step(state, ec, obs)
-    assert np.array_equal(a.state.covariance, b.state.covariance)
-    assert np.array_equal(a.belief, b.belief)
+    for _ in range(2):  # the clone's scratch arrays work (views of its own, not copies)
+        a, b = tracker.step(state, ec, obs), clone.step(state, ec, obs)
+        assert np.array_equal(a.state.mean, b.state.mean)
+        assert np.array_equal(a.state.covariance, b.state.covariance)
+        assert np.array_equal(a.belief, b.belief)
+        state = a.state
 
 
 def test_importing_the_trackers_does_not_import_filterpy():

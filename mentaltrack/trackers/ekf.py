@@ -8,33 +8,51 @@ positions of the ``m`` cups in the base frame (x forward, y to the left),
    visible in the current frame correct the estimate with their bearings and
    ranges, at the head angles the tracker knows (the integral of its own joint
    commands);
-2. **predict** (:meth:`~filterpy.kalman.ExtendedKalmanFilter.predict`): with an
-   efference copy ``u_m = (v, omega)`` every cup is moved through the exact
-   relative motion of the base (:func:`mentaltrack.dynamics.point_in_next_frame`);
-   the actuation noise of :class:`mentaltrack.sensors.Odometry` enters as process
-   noise. Without one (the robot is carried, stages 1-2) the filter has no idea
-   that the robot moves: the mean stays put and only the covariance grows, so
-   the gaze stays still relative to the body -- egocentric search;
+2. **predict**: with an efference copy ``u_m = (v, omega)`` every cup is moved
+   through the exact relative motion of the base
+   (:func:`mentaltrack.dynamics.point_in_next_frame`); the actuation noise of
+   :class:`mentaltrack.sensors.Odometry` enters as process noise. The motion is
+   affine in the state, so the prediction is the linear Kalman one, ``F s + o``
+   and ``F P F^T + Q``: it is computed here directly (what
+   :meth:`~filterpy.kalman.ExtendedKalmanFilter.predict` would compute, without
+   its array copies and without building ``F``, ``B`` and ``Q`` separately;
+   see the Notes of :class:`EKFTracker`). Without one (the robot is carried,
+   stages 1-2) the filter has no idea that the robot moves: the mean stays put
+   and only the covariance grows, so the gaze stays still relative to the
+   body: egocentric search;
 3. **gaze**: the head is turned to point at the predicted target, within the
    rate and angle limits, and the belief is the predicted bearing of every cup
    from the new gaze.
 
 Implementation note: a filterpy filter object is mutable. The tracker keeps one
-private :class:`~filterpy.kalman.ExtendedKalmanFilter` as a *workspace*: at the
-start of every step its ``x`` and ``P`` are set from the (immutable)
-:class:`EKFState` passed in, and everything it uses (``F``, ``B``, ``Q``, ``R``)
-is set before use, so the result depends on the inputs only, never on earlier
-calls. The workspace makes a tracker unsafe to share between threads (use one
-per thread, or processes); it is excluded from the tracker's equality, hash and
-repr.
+private :class:`~filterpy.kalman.ExtendedKalmanFilter` as a *workspace*: before
+every update its ``x`` and ``P`` are set from the (immutable) :class:`EKFState`
+passed in and ``R`` is passed with the call, so the result depends on the inputs
+only, never on earlier calls. Two scratch matrices of the prediction belong to
+the workspace too (every variable entry is written before use). The workspace
+makes a tracker unsafe to share between threads (use one per thread, or
+processes); it is excluded from the tracker's equality, hash and repr.
+
+Speed: :meth:`EKFTracker.step` is the inner loop of every experiment, and
+``python benchmarks/bench_ekf.py`` holds it to at most 1.5 times filterpy's bare
+``predict()`` + ``update()`` on the same problem. Hence the public arguments are
+checked by fast paths for the common case (float64 arrays of the right shape,
+finite, else the full checks with their errors), the state and the result are
+built without re-validating what the tracker computed itself
+(:meth:`EKFState.validate` re-checks a state), and small-array work is done on
+Python floats (the per-cup loops written out, generated once per number of
+cups) or with few NumPy calls.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from itertools import compress
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -52,7 +70,6 @@ from mentaltrack.trackers.base import TrackerStep
 from mentaltrack.trackers.servo import (
     _check_efference_copy,
     _check_observation,
-    _integrate_joints,
     _observation_lists,
     max_gaze_rate,
 )
@@ -66,7 +83,7 @@ _TWO_PI = 2.0 * math.pi
 # ----------------------------------------------------------------- the model
 def _relative_motion(
     q: list[float], v: float, omega: float, dt: float, scale: tuple[float, float] = (1.0, 1.0)
-) -> tuple[float, float, float, float, list[float]]:
+) -> tuple[float, float, float, float, list[float], list[float]]:
     """Exact one-step motion of fixed points in the base frame, in affine form.
 
     The unchecked kernel of the EKF's prediction, on Python floats (``m`` is
@@ -91,13 +108,15 @@ def _relative_motion(
     Returns
     -------
     c, s : float
-        ``cos(omega dt)``, ``sin(omega dt)``: :math:`F_q = R(-\\omega dt) =
-        [[c, s], [-s, c]]`, the same for every point.
+        ``cos(omega dt)``, ``sin(omega dt)`` (by the double-angle formulas):
+        :math:`F_q = R(-\\omega dt) = [[c, s], [-s, c]]`, the same for every point.
     ox, oy : float
         The offset :math:`-R(-\\omega dt)\\,d`: :math:`q^+ = F_q q + o`.
     G : list of float, length 4 m
         :math:`\\partial q^+ / \\partial (v, \\omega)`, row-major of shape
         (2 m, 2).
+    moved : list of float, length 2 m
+        The points in the next frame, :math:`q^+ = R(-\\omega dt)(q - d)`, m.
 
     Notes
     -----
@@ -107,40 +126,96 @@ def _relative_motion(
     so the filter's linear prediction :math:`F s + B` is exact. The noise
     Jacobian is :math:`\\partial q^+/\\partial v = -R\\,\\partial d/\\partial v` and
     :math:`\\partial q^+/\\partial\\omega = -R\\,\\partial d/\\partial\\omega +
-    dt\\,R'(q - d)` with :math:`R' = \\partial R(-\\theta)/\\partial\\theta`.
+    dt\\,R'(q - d)` with :math:`R' = \\partial R(-\\theta)/\\partial\\theta = J R`,
+    :math:`J = [[0, 1], [-1, 0]]`, so that :math:`R'(q - d) = J q^+ =
+    (q^+_y, -q^+_x)`. As :math:`\\omega dt = 2 a`, :math:`R (\\cos a, \\sin a) =
+    (\\cos a, -\\sin a)` and :math:`R (-\\sin a, \\cos a) = (\\sin a, \\cos a)`,
+    which gives :math:`R d` and :math:`R\\,\\partial d/\\partial u` without a
+    matrix product.
     """
     a = 0.5 * dt * omega
-    ca, sa = math.cos(a), math.sin(a)
-    if abs(a) < SINC_SERIES_BELOW:
+    ca = math.cos(a)
+    sa = math.sin(a)
+    if -SINC_SERIES_BELOW < a < SINC_SERIES_BELOW:
         a2 = a * a
         s = 1.0 - a2 / 6.0 + a2 * a2 / 120.0
-        ds = -a / 3.0 + a**3 / 30.0
+        ds = -a / 3.0 + a2 * a / 30.0
     else:
         s = sa / a
         ds = (a * ca - sa) / (a * a)
     length = v * dt * s
-    dx, dy = length * ca, length * sa
-    th = omega * dt
-    c, sn = math.cos(th), math.sin(th)
-    ox, oy = -(c * dx + sn * dy), -(-sn * dx + c * dy)
-    # d(chord)/dv and d(chord)/domega
-    dvx, dvy = dt * s * ca, dt * s * sa
-    chord_w = 0.5 * dt * v * dt * ds
-    dwx = chord_w * ca - length * sa * 0.5 * dt
-    dwy = chord_w * sa + length * ca * 0.5 * dt
+    dx = length * ca  # the chord d
+    dy = length * sa
+    c = 1.0 - 2.0 * sa * sa  # cos(omega dt), omega dt = 2 a
+    sn = 2.0 * sa * ca  # sin(omega dt)
+    # R (cos a, sin a) = (cos a, -sin a) and R (-sin a, cos a) = (sin a, cos a)
     kv, kw = scale
-    gv_x, gv_y = -(c * dvx + sn * dvy) * kv, -(-sn * dvx + c * dvy) * kv
-    gw_x, gw_y = -(c * dwx + sn * dwy), -(-sn * dwx + c * dwy)
-    G: list[float] = []
-    for i in range(0, len(q), 2):
-        rx, ry = q[i] - dx, q[i + 1] - dy
-        G += (
-            gv_x,
-            (gw_x + dt * (-sn * rx + c * ry)) * kw,
-            gv_y,
-            (gw_y + dt * (-c * rx - sn * ry)) * kw,
-        )
-    return c, sn, ox, oy, G
+    gv = dt * s * kv  # d(chord)/dv = dt sinc(a) (cos a, sin a)
+    gv_x = -gv * ca
+    gv_y = gv * sa
+    lw = 0.5 * dt * v * dt * ds  # d(chord)/domega = lw (cos a, sin a) + h (-sin a, cos a)
+    h = 0.5 * dt * length
+    gw_x = -(lw * ca + h * sa) * kw
+    gw_y = (lw * sa - h * ca) * kw
+    dtk = dt * kw
+    moved, G = _cup_kernels(len(q) // 2).move(q, c, sn, dx, dy, gv_x, gv_y, gw_x, gw_y, dtk)
+    return c, sn, -length * ca, length * sa, G, moved
+
+
+class _CupKernels(NamedTuple):
+    """The per-cup arithmetic of a step for ``m`` cups (see :func:`_cup_kernels`)."""
+
+    move: Callable[..., tuple[list[float], list[float]]]
+    belief: Callable[[list[float], float], list[float]]
+
+
+@functools.cache
+def _cup_kernels(m: int) -> _CupKernels:
+    """The step's per-cup arithmetic, written out cup by cup for ``m`` cups (compiled once).
+
+    In the tracker's inner loop a Python ``for`` over three cups costs more than
+    the arithmetic it runs (about a microsecond per loop, measured in the step by
+    ``benchmarks/bench_ekf.py``), so these two functions are generated without
+    loops, for each ``m`` on first use:
+
+    ``move(q, c, s, dx, dy, gv_x, gv_y, gw_x, gw_y, dtk) -> (moved, G)``
+        for every cup ``j``, with :math:`r_j = q_j - d`: ``moved_j = (c r_x + s r_y,
+        c r_y - s r_x)`` (:math:`R(-\\omega dt)(q_j - d)`) and the rows ``2 j, 2 j + 1``
+        of ``G``, ``[gv_x, gw_x + dtk moved_jy, gv_y, gw_y - dtk moved_jx]`` (see
+        :func:`_relative_motion`), both flat lists;
+    ``belief(q, gaze) -> list``
+        for every cup ``j``, ``wrap(gaze - atan2(q_jy, q_jx))``.
+
+    Parameters
+    ----------
+    m : int
+        Number of cups, >= 1.
+
+    Returns
+    -------
+    _CupKernels
+        ``(move, belief)``.
+    """
+    m = check_int("m", m, minimum=1)
+    xy = ", ".join(f"x{j}, y{j}" for j in range(m))
+    move = ["def move(q, c, s, dx, dy, gv_x, gv_y, gw_x, gw_y, dtk):", f"    {xy} = q"]
+    for j in range(m):
+        move += [
+            f"    x{j} -= dx",
+            f"    y{j} -= dy",
+            f"    x{j}, y{j} = c * x{j} + s * y{j}, c * y{j} - s * x{j}",
+        ]
+    rows = ", ".join(f"gv_x, gw_x + dtk * y{j}, gv_y, gw_y - dtk * x{j}" for j in range(m))
+    move.append(f"    return [{xy}], [{rows}]")
+    wrapped = ", ".join(f"(gaze - atan2(y{j}, x{j}) + PI) % TWO_PI - PI" for j in range(m))
+    belief = ["def belief(q, gaze):", f"    {xy} = q", f"    return [{wrapped}]"]
+    namespace = {"atan2": math.atan2, "PI": _PI, "TWO_PI": _TWO_PI}
+    source = "\n".join(move + belief) + "\n"
+    exec(compile(source, f"<mentaltrack.trackers.ekf cup kernels, m={m}>", "exec"), namespace)
+    for name in ("move", "belief"):
+        namespace[name].__module__ = __name__
+        namespace[name].__qualname__ = f"_cup_kernels({m}).{name}"
+    return _CupKernels(namespace["move"], namespace["belief"])
 
 
 def _hx(s: np.ndarray, gaze_in_body: float, idx: tuple[int, ...]) -> np.ndarray:
@@ -186,6 +261,9 @@ def _frozen(a: Any) -> np.ndarray:
 
 
 _new = object.__new__
+_set = object.__setattr__
+_SQRT_HALF = math.sqrt(0.5)
+_frombuffer = np.frombuffer
 _F64 = np.dtype(np.float64)
 _BOOL = np.dtype(np.bool_)
 _ndarray = np.ndarray
@@ -242,17 +320,21 @@ class _Constants:
 
     Plain attributes on ``__slots__`` (cheaper to read in the inner loop than
     the frozen dataclass's fields or a dictionary). The arrays are read-only
-    (``R`` is handed to filterpy, which must never write it in place) except
-    the scratch ``F`` of the prediction, which every step with an efference copy
-    fills before use: part of the tracker's private workspace.
+    (``R`` is handed to filterpy, which must never write it in place), except
+    the scratch matrices ``A`` and ``M`` of the prediction, part of the tracker's
+    private workspace: every step with an efference copy fills their variable
+    entries before use (see :meth:`EKFTracker._step`).
     """
 
     __slots__ = (
         "m", "n", "shape", "mean_shape", "all_cups", "R", "passive_Q", "floor", "sigma_u",
-        "max_rate", "share", "gain", "dt", "joint_limits",
-        "F", "F_T", "F_flat", "F_diag", "F_upper", "F_lower",
+        "max_rate", "share", "gain", "dt", "joint_limits", "ones", "sigma_u_half", "floor_half",
+        "out_slices",
+        "A", "A_index", "M",
+        # derived in _derive (views and packers: rebuilt, not pickled)
+        "A_T", "M_P", "pack_z", "pack_out", "kernels",
     )
-    _VIEWS = ("F_T", "F_flat")
+    _DERIVED = ("A_T", "M_P", "pack_z", "pack_out", "kernels")
 
     def __init__(self, tracker: EKFTracker) -> None:
         m = tracker.n_cups
@@ -264,10 +346,13 @@ class _Constants:
         eye = np.eye(n)
         self.passive_Q = (tracker.passive_process_std**2 + tracker.process_floor) * eye
         self.floor = tracker.process_floor * eye if tracker.process_floor > 0.0 else None
-        for a in [*self.R, self.passive_Q, self.floor]:
+        self.ones = np.ones(n * n)
+        for a in [*self.R, self.passive_Q, self.floor, self.ones]:
             if a is not None:
                 a.setflags(write=False)
         self.sigma_u = tuple(np.sqrt(np.diag(tracker.odometry.covariance)).tolist())
+        self.sigma_u_half = tuple(x * _SQRT_HALF for x in self.sigma_u)
+        self.floor_half = None if self.floor is None else 0.5 * self.floor
         ab, p = tracker.abilities, tracker.params
         self.max_rate = max_gaze_rate(ab, p)
         self.share = ab.body_share if ab.body_rotation else 0.0
@@ -275,25 +360,37 @@ class _Constants:
         self.dt = p.dt
         self.joint_limits = (p.dt, p.turret_rate_max, p.pan_rate_max, *p.turret_limits,
                              *p.pan_limits)
-        # F = I_m (x) [[c, s], [-s, c]]: the diagonal of the flat (n, n) array,
-        # and every other element of the first super- and sub-diagonals
-        self.F_diag = slice(0, n * n, n + 1)
-        self.F_upper = slice(1, n * n, 2 * n + 2)
-        self.F_lower = slice(n, n * n, 2 * n + 2)
-        self.F = np.zeros((n, n))
-        self._views()
+        # F P F^T + G G^T = A M A^T with A = [F, G] (n, n + 2) and M = blockdiag(P,
+        # I_2) (the step scales A by 1/sqrt 2): A_index are the flat positions in A
+        # of G, row by row, then of the 2 x 2 blocks [[c, s], [-s, c]] of
+        # F = I_m (x) R(-omega dt)
+        w = n + 2
+        self.A = np.zeros((n, w))
+        self.A_index = np.array(
+            [i * w + n + b for i in range(n) for b in (0, 1)]
+            + [(2 * j + a) * w + 2 * j + b for j in range(m) for a in (0, 1) for b in (0, 1)]
+        )
+        self.M = np.eye(w)
+        # the step's outputs in one array: mean, joints, joint rates, belief
+        self.out_slices = (slice(0, n), slice(n, n + 2), slice(n + 2, n + 4), slice(n + 4, None))
+        self._derive()
 
-    def _views(self) -> None:
-        self.F_T = self.F.T  # views: they follow every write into F
-        self.F_flat = self.F.reshape(-1)
+    def _derive(self) -> None:
+        n, m = self.n, self.m
+        self.A_T = self.A.T  # views: they follow every write into A and M
+        self.M_P = self.M[:n, :n]
+        # a list of floats -> a read-only float64 array in one C call (bytes are immutable)
+        self.pack_z = [struct.Struct(f"{2 * k}d").pack for k in range(m + 1)]
+        self.pack_out = struct.Struct(f"{n + 4 + m}d").pack
+        self.kernels = _cup_kernels(m)  # generated functions do not pickle
 
     def __getstate__(self) -> dict:
-        return {k: getattr(self, k) for k in self.__slots__ if k not in self._VIEWS}
+        return {k: getattr(self, k) for k in self.__slots__ if k not in self._DERIVED}
 
     def __setstate__(self, state: dict) -> None:
         for k, v in state.items():
             setattr(self, k, v)
-        self._views()  # a pickled view comes back as a copy: make them views of F again
+        self._derive()  # a pickled view would come back as a copy, a packer not at all
 
 
 # ----------------------------------------------------------------- the state
@@ -343,14 +440,31 @@ class EKFState:
         object.__setattr__(self, "joints", _frozen(joints))
         object.__setattr__(self, "target", t)
 
-    @classmethod
-    def _unchecked(
-        cls, mean: np.ndarray, covariance: np.ndarray, joints: np.ndarray, target: int
-    ) -> EKFState:
-        """Build from arrays the tracker made itself (read-only, right shapes)."""
-        obj = object.__new__(cls)
-        obj.__dict__.update(mean=mean, covariance=covariance, joints=joints, target=target)
-        return obj
+    def validate(self) -> EKFState:
+        """Check the state's invariants again; the debug path of the tracker's results.
+
+        :meth:`EKFTracker.step` builds its states without the constructor's
+        checks (their values come from checked inputs; the Cholesky test alone
+        would cost a tenth of a step). This runs those checks on the state as it
+        is, and also that its arrays are read-only.
+
+        Returns
+        -------
+        EKFState
+            ``self``, unchanged.
+
+        Raises
+        ------
+        ValueError
+            If a shape is wrong, a value not finite, the covariance not
+            symmetric positive definite, the target out of range or an array
+            writeable.
+        """
+        EKFState(self.mean, self.covariance, self.joints, self.target)
+        for name in ("mean", "covariance", "joints"):
+            if getattr(self, name).flags.writeable:
+                raise ValueError(f"{name} must be read-only")
+        return self
 
     @property
     def positions(self) -> np.ndarray:
@@ -432,6 +546,11 @@ class EKFTracker:
     with :math:`\\Sigma_u` = :attr:`Odometry.covariance` and :math:`\\epsilon` =
     ``process_floor``. Without one, :math:`s^+ = s` and :math:`P^+ = P +
     (\\sigma_p^2 + \\epsilon) I` (:math:`\\sigma_p` = ``passive_process_std``).
+    The covariance is then symmetrised, :math:`(P^+ + P^{+T})/2`. As computed,
+    with :math:`A = [F, G\\,\\Sigma_u^{1/2}]/\\sqrt 2` and :math:`M =
+    \\operatorname{blockdiag}(P, I_2)`, :math:`P^+/2 = A M A^T + \\epsilon I/2`
+    (two matrix products for both terms), and the symmetrised covariance is
+    that plus its transpose, exactly symmetric.
 
     **Measurement** of a visible cup :math:`j`, with the known gaze in body
     :math:`\\gamma_b` = turret + pan: bearing :math:`\\operatorname{wrap}
@@ -639,7 +758,9 @@ class EKFTracker:
 
         ``u`` is None or the checked efference copy ``[v, omega]``; ``z`` the
         checked measurement ``(bearings of seen, ranges of seen)``, a list of
-        ``2 len(seen)`` floats (unused when nothing is seen).
+        ``2 len(seen)`` floats (unused when nothing is seen). Everything here is
+        computed from checked inputs, so the results are built without
+        re-validation (see :meth:`EKFState.validate`).
         """
         const = self._const
         n = const.n
@@ -650,9 +771,9 @@ class EKFTracker:
             ws = self._workspace
             ws.x = state.mean.reshape(n, 1)
             ws.P = state.covariance
-            z = np.array(z).reshape(-1, 1)
-            if z.shape[0] != 2 * k:  # the filterpy boundary (R has this shape by construction)
-                raise ValueError(f"z must have shape ({2 * k}, 1), got {z.shape}")
+            # the filterpy boundary: z a column (2 k, 1) (the packer takes exactly 2 k
+            # floats), R (2 k, 2 k) by construction
+            z = _frombuffer(const.pack_z[k](*z)).reshape(-1, 1)  # read-only
             try:
                 ws.update(
                     z, _h_jacobian, _hx, R=const.R[k], args=(seen,), hx_args=(gb, seen),
@@ -670,39 +791,44 @@ class EKFTracker:
         else:
             P = state.covariance
             q = state.mean.tolist()
-        # ---- predict: s+ = F s + o, P+ = F P F^T + Q (exact: the motion is affine)
+        # ---- predict: s+ = F s + o, P+ = F P F^T + Q (exact: the motion is affine),
+        # then cov = (P+ + P+^T) / 2
         if u is None:
             P = P + const.passive_Q
+            cov = P.T.copy()
+            cov += P
+            cov *= 0.5
         else:
-            c, sn, ox, oy, G = _relative_motion(q, u[0], u[1], const.dt, const.sigma_u)
-            for i in range(0, n, 2):
-                qx, qy = q[i], q[i + 1]
-                q[i], q[i + 1] = c * qx + sn * qy + ox, -sn * qx + c * qy + oy
-            F = const.F_flat  # the scratch F, filled before use
-            F[const.F_diag] = c
-            F[const.F_upper] = sn
-            F[const.F_lower] = -sn
-            P = const.F @ P @ const.F_T
-            Gs = np.array(G).reshape(n, 2)  # G Sigma_u^(1/2)
-            P += Gs @ Gs.T
+            c, sn, _, _, G, q = _relative_motion(q, u[0], u[1], const.dt, const.sigma_u_half)
+            # P+ / 2 = A M A^T with A = [F, G Sigma_u^(1/2)] / sqrt(2) (G from the
+            # kernel already scaled) and M = blockdiag(P, I): the scratch A and M
+            # filled before use; ndarray.dot is cheaper than the matmul ufunc here
+            A = const.A
+            h = _SQRT_HALF
+            ch, sh = c * h, sn * h
+            G += (ch, sh, -sh, ch) * const.m  # the entries of A, in the order of A_index
+            A.put(const.A_index, G)
+            const.M_P[...] = P
+            P = A.dot(const.M).dot(const.A_T)
             if const.floor is not None:
-                P += const.floor
-        cov = P + P.T
-        cov *= 0.5
+                P += const.floor_half
+            cov = P.T.copy()
+            cov += P
         # a non-finite result can only come from the update (the prediction of a
         # finite state with a finite command is finite)
-        if not math.isfinite(sum(q) + cov.sum() if k else sum(q)):
+        if not math.isfinite(sum(q) + cov.ravel().dot(const.ones) if k else sum(q)):
             if k:
                 return None
             raise FloatingPointError(
                 f"the EKF prediction is not finite (mean {q!r}); state or inputs out of range"
             )
         cov.setflags(write=False)
-        # ---- gaze at the predicted target
+        # ---- gaze at the predicted target, within the stage's rate limit
         t = state.target
         err = (math.atan2(q[2 * t + 1], q[2 * t]) - gb + _PI) % _TWO_PI - _PI
         lim = const.max_rate
-        u_v = min(max(const.gain * err / const.dt, -lim), lim)
+        u_v = const.gain * err / const.dt
+        u_v = -lim if u_v < -lim else (lim if u_v > lim else u_v)
         turret_rate = const.share * u_v
         pan_rate = u_v - turret_rate
         # the joints integrated as the robot does (servo._integrate_joints, inlined)
@@ -714,17 +840,21 @@ class EKFTracker:
         jt = lo_t if jt < lo_t else (hi_t if jt > hi_t else jt)
         jp = lo_p if jp < lo_p else (hi_p if jp > hi_p else jp)
         gb_new = jt + jp
-        belief = [
-            (gb_new - math.atan2(q[i + 1], q[i]) + _PI) % _TWO_PI - _PI for i in range(0, n, 2)
-        ]
+        belief = const.kernels.belief(q, gb_new)  # bearings from the new gaze
+        q += (jt, jp, turret_rate, pan_rate)
+        q += belief
         # one read-only array, handed out as views: (mean, joints, joint rates, belief)
-        out = np.array(q + [jt, jp, turret_rate, pan_rate] + belief)
-        out.setflags(write=False)
+        out = _frombuffer(const.pack_out(*q))
+        # the frozen results filled directly (no __init__, no re-validation: see
+        # EKFState.validate); the same objects as their constructors would give
+        s_mean, s_joints, s_rates, s_belief = const.out_slices
         new_state = _new(EKFState)
-        new_state.__dict__.update(mean=out[:n], covariance=cov, joints=out[n : n + 2], target=t)
-        result = _new(TrackerStep)  # as EKFState._unchecked: values computed here, frozen
-        result.__dict__.update(
-            state=new_state, gaze_rate=u_v, joint_rates=out[n + 2 : n + 4], belief=out[n + 4 :],
-            ok=True, info={"covariance": cov, "n_visible": k},
-        )
+        _set(new_state, "__dict__", {
+            "mean": out[s_mean], "covariance": cov, "joints": out[s_joints], "target": t,
+        })
+        result = _new(TrackerStep)
+        _set(result, "__dict__", {
+            "state": new_state, "gaze_rate": u_v, "joint_rates": out[s_rates],
+            "belief": out[s_belief], "ok": True, "info": {"covariance": cov, "n_visible": k},
+        })
         return result
