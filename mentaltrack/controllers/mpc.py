@@ -55,6 +55,7 @@ from mentaltrack.dynamics._validation import (
     check_interval,
     check_nonnegative,
     check_positive,
+    frozen_array,
 )
 
 __all__ = ["GazeMPC", "MPCSolution", "MPCWarmStart", "MPC_METHODS", "QP_SOLVERS"]
@@ -71,10 +72,6 @@ _FREE_RATE = 1e9
 _FEAS_TOL = 1e-6
 
 
-def _frozen(a: Any) -> np.ndarray:
-    out = np.array(a, dtype=float)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,9 +98,9 @@ class MPCWarmStart:
         h = plan.shape[0]
         lam_x = check_array("lam_x", self.lam_x, last=(2 * h,), ndim=1)
         lam_a = check_array("lam_a", self.lam_a, ndim=1)
-        object.__setattr__(self, "plan", _frozen(plan))
-        object.__setattr__(self, "lam_x", _frozen(lam_x))
-        object.__setattr__(self, "lam_a", _frozen(lam_a))
+        object.__setattr__(self, "plan", frozen_array(plan))
+        object.__setattr__(self, "lam_x", frozen_array(lam_x))
+        object.__setattr__(self, "lam_a", frozen_array(lam_a))
 
     @property
     def horizon(self) -> int:
@@ -571,10 +568,10 @@ class GazeMPC:
                 np.concatenate([plan[1:], plan[-1:]]), np.zeros(built.n), np.zeros(built.n_con)
             )
         return MPCSolution(
-            joint_rates=_frozen(rates),
+            joint_rates=frozen_array(rates),
             gaze_rate=float(rates[0] + rates[1]),
-            plan=_frozen(plan),
-            predicted_bearing=_frozen(predicted),
+            plan=frozen_array(plan),
+            predicted_bearing=frozen_array(predicted),
             cost=self._cost(x, plan, predicted, sw),
             ok=ok,
             status=status,

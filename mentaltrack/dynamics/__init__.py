@@ -17,9 +17,9 @@ from mentaltrack.dynamics.model import (
     TILT_RATE,
     TURRET,
     TURRET_RATE,
-    V,
     RobotModel,
     RobotParams,
+    V,
     wrap_angle,
 )
 from mentaltrack.dynamics.relative import base_displacement, point_in_next_frame, point_jacobians

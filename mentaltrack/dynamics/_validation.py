@@ -1,4 +1,4 @@
-"""Argument checks shared by the whole library.
+"""Argument checks shared by the whole library, and read-only result arrays.
 
 Every public entry point validates its inputs *before* doing any work and raises
 a :class:`ValueError` or :class:`TypeError` that names the parameter, the value
@@ -19,6 +19,7 @@ __all__ = [
     "check_interval",
     "check_array",
     "check_int",
+    "frozen_array",
 ]
 
 
@@ -121,3 +122,18 @@ def check_array(
             f"{name} must be finite, got {arr[idx]!r} at index {idx} (shape {arr.shape})"
         )
     return arr
+
+
+def frozen_array(value: Any, dtype: Any = float) -> np.ndarray:
+    """Return a read-only copy of ``value`` (for arrays held by immutable results).
+
+    Parameters
+    ----------
+    value : array_like
+        The data.
+    dtype : numpy dtype
+        Element type of the copy.
+    """
+    out = np.array(value, dtype=dtype)
+    out.setflags(write=False)
+    return out

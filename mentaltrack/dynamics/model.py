@@ -63,19 +63,22 @@ N_INPUTS = len(INPUT_NAMES)
 
 
 def wrap_angle(a: Any) -> Any:
-    """Wrap angles to ``[-pi, pi)`` (NumPy arrays or floats).
+    """Wrap angles to ``[-pi, pi)``.
 
     Parameters
     ----------
-    a : array_like
-        Angles in radians, any shape.
+    a : float, array_like or torch.Tensor
+        Angles in radians, any shape. Lists and tuples are converted to NumPy.
 
     Returns
     -------
-    numpy.ndarray
-        ``(a + pi) mod 2 pi - pi``, same shape as ``a``.
+    float, numpy.ndarray or torch.Tensor
+        ``(a + pi) mod 2 pi - pi``, of the type and shape of ``a`` (floats stay
+        floats, so the function serves scalar hot paths as well as arrays).
     """
-    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+    if isinstance(a, (list, tuple)):
+        a = np.asarray(a, dtype=float)
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _limits(name: str, value: Any) -> tuple[float, float]:

@@ -60,7 +60,17 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.controllers import GazeServo
-from mentaltrack.dynamics import PAN, PX, PY, THETA, TURRET, Abilities, RobotModel, stage
+from mentaltrack.dynamics import (
+    PAN,
+    PX,
+    PY,
+    THETA,
+    TURRET,
+    Abilities,
+    RobotModel,
+    stage,
+    wrap_angle,
+)
 from mentaltrack.dynamics._validation import (
     check_finite_scalar,
     check_int,
@@ -76,8 +86,6 @@ __all__ = ["ExperienceConfig", "Experience", "generate_experience", "as_seed_seq
 _TWO_PI = 2.0 * math.pi
 
 
-def _wrap(a: Any) -> Any:
-    return (a + math.pi) % _TWO_PI - math.pi
 
 
 def derived_seed(seed: np.random.SeedSequence, purpose: int) -> np.random.SeedSequence:
@@ -481,7 +489,7 @@ def generate_experience(
     x = np.zeros((R, E, 6))
     x[..., PX] = centre[0] + radius * np.cos(angle)
     x[..., PY] = centre[1] + radius * np.sin(angle)
-    x[..., THETA] = _wrap(angle + math.pi / 2)
+    x[..., THETA] = wrap_angle(angle + math.pi / 2)
     x[..., TURRET] = np.clip(math.pi / 2, *p.turret_limits)
     x[..., PAN] = np.clip(-model.bearing(x)[..., t], *p.pan_limits)
     speed = np.clip(config.speed_std * speed0, -s_max, s_max)
@@ -497,7 +505,7 @@ def generate_experience(
         y = model.g(x)
         vis = camera.visible(x)
         nb, nr = cam[n, ..., :m], cam[n, ..., m:]
-        b = np.where(vis, _wrap(y[..., :m] + camera.bearing_noise * nb), y[..., :m])
+        b = np.where(vis, wrap_angle(y[..., :m] + camera.bearing_noise * nb), y[..., :m])
         rng_ = np.where(vis, np.maximum(y[..., m : 2 * m] + camera.range_noise * nr, 0.0),
                         y[..., m : 2 * m])
         states[:, :, n] = x

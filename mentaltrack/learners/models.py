@@ -12,21 +12,18 @@ It satisfies the ``ForwardModelLike`` and ``InverseModelLike`` protocols of
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mentaltrack.dynamics import Abilities
+from mentaltrack.dynamics import Abilities, wrap_angle
 from mentaltrack.dynamics._validation import check_array, check_finite_scalar, check_int
 from mentaltrack.learners.networks import NetworkSpec, Scaling
 
 __all__ = ["LearnedPair", "rescale_weights"]
 
 
-def _wrap(a: Any) -> Any:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _readonly(a: Any, name: str, size: int) -> np.ndarray:
@@ -164,7 +161,7 @@ class LearnedPair:
                                                  / sc.input_scale[-1])[..., None]], axis=-1)
         o = self.spec.forward_layout.evaluate(self.forward_weights, x, self.spec.activation)
         base = y if self.spec.residual else 0.0
-        return _wrap(base + sc.output_offset + sc.output_scale * o)
+        return wrap_angle(base + sc.output_offset + sc.output_scale * o)
 
     # --------------------------------------------------------------- torch
     def forward_module(self, dtype: Any = None) -> Any:

@@ -49,7 +49,6 @@ lets the stop rule work. The performance-error variant is there to compare.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -63,6 +62,7 @@ from mentaltrack.dynamics._validation import (
     check_interval,
     check_positive,
 )
+from mentaltrack.dynamics.model import wrap_angle
 from mentaltrack.learners import _fused
 from mentaltrack.learners.experience import Experience, derived_seed
 from mentaltrack.learners.models import LearnedPair, rescale_weights
@@ -81,8 +81,6 @@ SCHEDULES: tuple[str, ...] = ("cosine", "constant")
 _DTYPES = {"float32": np.float32, "float64": np.float64}
 
 
-def _wrap(a: Any) -> Any:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)
@@ -662,7 +660,7 @@ def _run_data(experience: Experience, r: int, spec: NetworkSpec, scaling: Any, t
     pair_ok = seen_now & vis[:, 1:].all(axis=-1)
     x_raw = np.concatenate([y[:, :-1], u_m, u_v[..., None]], axis=-1)
     if spec.residual:
-        t_raw = _wrap(y[:, 1:] - y[:, :-1])
+        t_raw = wrap_angle(y[:, 1:] - y[:, :-1])
     else:
         t_raw = y[:, 1:]
     xf, tf = x_raw[pair_ok], t_raw[pair_ok]

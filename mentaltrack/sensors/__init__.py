@@ -1,6 +1,11 @@
 """What the robot senses: the camera (identical cups), data association, odometry."""
 
-from mentaltrack.sensors.association import LabelledObservation, associate, label_initial
+from mentaltrack.sensors.association import (
+    LabelledObservation,
+    associate,
+    check_observation,
+    label_initial,
+)
 from mentaltrack.sensors.camera import Camera, Detections
 from mentaltrack.sensors.odometry import Movement, Odometry
 
@@ -10,6 +15,7 @@ __all__ = [
     "LabelledObservation",
     "associate",
     "label_initial",
+    "check_observation",
     "Odometry",
     "Movement",
 ]

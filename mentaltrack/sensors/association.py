@@ -21,9 +21,10 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.dynamics._validation import check_array, check_positive
+from mentaltrack.dynamics.model import wrap_angle
 from mentaltrack.sensors.camera import Detections
 
-__all__ = ["LabelledObservation", "associate", "label_initial"]
+__all__ = ["LabelledObservation", "associate", "label_initial", "check_observation"]
 
 
 @dataclass(frozen=True)
@@ -54,8 +55,47 @@ class LabelledObservation:
         return int(self.bearing.shape[-1])
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def check_observation(name: str, observation: Any, m: int) -> LabelledObservation:
+    """Check that ``observation`` is one labelled frame of ``m`` cups.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name used in error messages.
+    observation : LabelledObservation
+        The frame to check.
+    m : int
+        Number of cup slots expected.
+
+    Returns
+    -------
+    LabelledObservation
+        The frame with float64 bearing, range and elevation of shape (m,) and a
+        bool ``visible`` of shape (m,).
+
+    Raises
+    ------
+    TypeError
+        When ``observation`` is not a :class:`LabelledObservation`.
+    ValueError
+        When an array has the wrong shape, is not finite, or ``visible`` is not bool.
+    """
+    if not isinstance(observation, LabelledObservation):
+        raise TypeError(
+            f"{name} must be a LabelledObservation, got {type(observation).__name__}"
+        )
+    b = check_array(f"{name}.bearing", observation.bearing, last=(m,), ndim=1)
+    r = check_array(f"{name}.range", observation.range, last=(m,), ndim=1)
+    e = check_array(f"{name}.elevation", observation.elevation, last=(m,), ndim=1)
+    vis = np.asarray(observation.visible)
+    if vis.dtype != np.bool_ or vis.shape != (m,):
+        raise ValueError(
+            f"{name}.visible must be a bool array of shape ({m},), got dtype {vis.dtype} and"
+            f" shape {vis.shape}"
+        )
+    return LabelledObservation(b, r, e, vis)
 
 
 def associate(
@@ -107,7 +147,7 @@ def associate(
     perms = np.array(list(itertools.permutations(range(m))))  # (P, m): slot s <- detection p[s]
     det_b = detections.bearing[..., perms]  # (..., P, m)
     det_ok = detections.valid[..., perms]
-    err2 = _wrap(det_b - pb[..., None, :]) ** 2
+    err2 = wrap_angle(det_b - pb[..., None, :]) ** 2
     if range_gate is not None:
         pr = check_array("predicted.range", predicted.range)[..., None, :]
         far = (pr > 0) & (np.abs(detections.range[..., perms] - pr) > range_gate)
@@ -119,7 +159,7 @@ def associate(
     take = lambda a: np.take_along_axis(a, choice, axis=-1)  # noqa: E731
     b, r, e, ok = (take(a) for a in (detections.bearing, detections.range,
                                      detections.elevation, detections.valid))
-    ok = ok & (_wrap(b - pb) ** 2 < gate * gate)
+    ok = ok & (wrap_angle(b - pb) ** 2 < gate * gate)
     if range_gate is not None:
         ok = ok & ~((predicted.range > 0) & (np.abs(r - predicted.range) > range_gate))
     return LabelledObservation(

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from mentaltrack.dynamics import TILT, RobotModel
+from mentaltrack.dynamics import TILT, RobotModel, wrap_angle
 from mentaltrack.dynamics._validation import check_array, check_interval, check_nonnegative
 
 __all__ = ["Camera", "Detections"]
@@ -121,7 +121,7 @@ class Camera:
             np.abs(e) < 0.5 * self.vertical_field_of_view
         )
         half = np.arcsin(np.clip(self.cup_radius / np.maximum(r, 1e-12), 0.0, 1.0))
-        sep = np.abs(_wrap(b[..., :, None] - b[..., None, :]))  # [j, i]
+        sep = np.abs(wrap_angle(b[..., :, None] - b[..., None, :]))  # [j, i]
         nearer = r[..., None, :] < r[..., :, None]  # i nearer than j
         overlap = sep < half[..., :, None] + half[..., None, :]
         hidden = (nearer & overlap).any(axis=-1)
@@ -149,7 +149,7 @@ class Camera:
         y = self.model.g(x)
         vis = self.visible(x)
         noise = rng.standard_normal(y.shape)
-        b = _wrap(y[..., :m] + self.bearing_noise * noise[..., :m])
+        b = wrap_angle(y[..., :m] + self.bearing_noise * noise[..., :m])
         r = np.maximum(y[..., m : 2 * m] + self.range_noise * noise[..., m : 2 * m], 0.0)
         e = y[..., 2 * m :] + self.elevation_noise * noise[..., 2 * m :]
         order = np.argsort(np.where(vis, b, np.inf), axis=-1, kind="stable")
@@ -177,5 +177,3 @@ class Camera:
         return e.mean(axis=-1)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + math.pi) % (2 * math.pi) - math.pi

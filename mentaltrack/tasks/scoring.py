@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.dynamics._validation import check_array, check_int
+from mentaltrack.dynamics.model import wrap_angle
 
 __all__ = [
     "Claim",
@@ -34,8 +35,6 @@ __all__ = [
 ]
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def choose(
@@ -112,10 +111,10 @@ def choose(
                     f"landmark_visible must be a bool array of shape {v.shape[:-1]}, got "
                     f"{seen.dtype} array of shape {seen.shape}"
                 )
-        anchored = v[..., lm] - _wrap(b[..., lm] - b[..., t])
+        anchored = v[..., lm] - wrap_angle(b[..., lm] - b[..., t])
         aim = np.where(seen, anchored, 0.0)
     d = v - aim[..., None]
-    d = np.where(np.abs(d) > math.pi, _wrap(d), d)  # bearings in range are left exact
+    d = np.where(np.abs(d) > math.pi, wrap_angle(d), d)  # bearings in range are left exact
     return np.argmin(np.abs(d), axis=-1)
 
 

@@ -29,15 +29,14 @@ know; pass zero locomotion to compare on the information alone.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from mentaltrack.controllers.mpc import GazeMPC
-from mentaltrack.dynamics import Abilities, RobotModel
-from mentaltrack.dynamics._validation import check_array, check_int
+from mentaltrack.dynamics import Abilities, RobotModel, wrap_angle
+from mentaltrack.dynamics._validation import check_array, check_int, frozen_array
 
 __all__ = [
     "ForwardModelLike",
@@ -49,14 +48,8 @@ __all__ = [
 ]
 
 
-def _wrap(a: Any) -> Any:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _frozen(a: Any, dtype: Any = float) -> np.ndarray:
-    out = np.array(a, dtype=dtype)
-    out.setflags(write=False)
-    return out
 
 
 @runtime_checkable
@@ -252,13 +245,13 @@ def compare_forward(
         raise ValueError(
             f"forward.predict_bearings(...) must return shape ({n}, {m}), got {learned.shape}"
         )
-    err = _wrap(learned - analytic)
+    err = wrap_angle(learned - analytic)
     return ForwardComparison(
-        learned=_frozen(learned),
-        analytic=_frozen(analytic),
-        error=_frozen(err),
-        rmse=_frozen(np.sqrt(np.mean(err * err, axis=0))),
-        max_abs=_frozen(np.max(np.abs(err), axis=0)),
+        learned=frozen_array(learned),
+        analytic=frozen_array(analytic),
+        error=frozen_array(err),
+        rmse=frozen_array(np.sqrt(np.mean(err * err, axis=0))),
+        max_abs=frozen_array(np.max(np.abs(err), axis=0)),
         rmse_total=float(np.sqrt(np.mean(err * err))),
     )
 
@@ -336,12 +329,12 @@ def compare_inverse(
     b_mpc = model.bearing(model.f(x, _inputs(u_m, mpc_rates)))[:, t]
     err = learned - mpc
     return InverseComparison(
-        learned=_frozen(learned),
-        mpc=_frozen(mpc),
-        error=_frozen(err),
+        learned=frozen_array(learned),
+        mpc=frozen_array(mpc),
+        error=frozen_array(err),
         rmse=float(np.sqrt(np.mean(err * err))),
         max_abs=float(np.max(np.abs(err))),
-        learned_bearing=_frozen(b_learned),
-        mpc_bearing=_frozen(b_mpc),
-        mpc_ok=_frozen(ok, dtype=bool),
+        learned_bearing=frozen_array(b_learned),
+        mpc_bearing=frozen_array(b_mpc),
+        mpc_ok=frozen_array(ok, dtype=bool),
     )

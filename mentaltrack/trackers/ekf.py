@@ -63,6 +63,7 @@ from mentaltrack.dynamics._validation import (
     check_interval,
     check_nonnegative,
     check_positive,
+    frozen_array,
 )
 from mentaltrack.dynamics.backends import SINC_SERIES_BELOW
 from mentaltrack.sensors import Camera, LabelledObservation, Odometry
@@ -254,10 +255,6 @@ def _wrapped_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
     return y
 
 
-def _frozen(a: Any) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
 
 
 _new = object.__new__
@@ -435,9 +432,9 @@ class EKFState:
         t = check_int("target", self.target, minimum=0)
         if t >= n // 2:
             raise ValueError(f"target must be < the number of cups {n // 2}, got {t}")
-        object.__setattr__(self, "mean", _frozen(mean))
-        object.__setattr__(self, "covariance", _frozen(cov))
-        object.__setattr__(self, "joints", _frozen(joints))
+        object.__setattr__(self, "mean", frozen_array(mean))
+        object.__setattr__(self, "covariance", frozen_array(cov))
+        object.__setattr__(self, "joints", frozen_array(joints))
         object.__setattr__(self, "target", t)
 
     def validate(self) -> EKFState:

@@ -20,30 +20,23 @@ learnt to track it visually. The networks are a
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mentaltrack.dynamics import Abilities, RobotParams
-from mentaltrack.dynamics._validation import check_array, check_int
+from mentaltrack.dynamics import Abilities, RobotParams, wrap_angle
+from mentaltrack.dynamics._validation import check_array, check_int, frozen_array
 from mentaltrack.learners import LearnedPair
-from mentaltrack.sensors import LabelledObservation
+from mentaltrack.sensors import LabelledObservation, check_observation
 from mentaltrack.trackers.base import TrackerStep
 from mentaltrack.trackers.servo import max_gaze_rate
 
 __all__ = ["LearnedTracker", "LearnedTrackerState"]
 
 
-def _wrap(a: Any) -> Any:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _frozen(a: Any) -> np.ndarray:
-    out = np.array(a, dtype=float)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,21 +60,10 @@ class LearnedTrackerState:
         t = check_int("target", self.target, minimum=0)
         if t >= b.shape[0]:
             raise ValueError(f"target must be < the number of cups {b.shape[0]}, got {t}")
-        object.__setattr__(self, "belief", _frozen(b))
+        object.__setattr__(self, "belief", frozen_array(b))
         object.__setattr__(self, "target", t)
 
 
-def _check_observation(name: str, obs: Any, m: int) -> LabelledObservation:
-    if not isinstance(obs, LabelledObservation):
-        raise TypeError(f"{name} must be a LabelledObservation, got {type(obs).__name__}")
-    b = check_array(f"{name}.bearing", obs.bearing, ndim=1)
-    if b.shape != (m,):
-        raise ValueError(f"{name}.bearing must have shape ({m},), got {b.shape}")
-    vis = np.asarray(obs.visible)
-    if vis.shape != (m,) or vis.dtype != np.bool_:
-        raise ValueError(f"{name}.visible must be a bool array of shape ({m},), got {vis!r}")
-    return LabelledObservation(b, np.asarray(obs.range, dtype=float),
-                               np.asarray(obs.elevation, dtype=float), vis.copy())
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,7 +144,7 @@ class LearnedTracker:
             carried bearing).
         """
         m = self.n_cups
-        obs = _check_observation("observation", observation, m)
+        obs = check_observation("observation", observation, m)
         check_array("joints", joints, last=(2,), ndim=1)
         t = check_int("target", target, minimum=0)
         if t >= m:
@@ -210,7 +192,7 @@ class LearnedTracker:
         y = state.belief
         n_visible = 0
         if observation is not None:
-            obs = _check_observation("observation", observation, m)
+            obs = check_observation("observation", observation, m)
             y = np.where(obs.visible, obs.bearing, y)
             n_visible = int(obs.visible.sum())
         order = self._order(state.target)
@@ -220,7 +202,7 @@ class LearnedTracker:
         pred = self.pair.predict_bearings(y_net, u_m, u_v)
         belief = np.empty(m)
         belief[order] = pred
-        belief = _frozen(_wrap(belief))
+        belief = frozen_array(wrap_angle(belief))
         rates = np.asarray(self.abilities.joint_rates(u_v), dtype=float)
         return TrackerStep(
             state=LearnedTrackerState(belief, state.target),

@@ -40,39 +40,28 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.controllers.mpc import GazeMPC, MPCWarmStart
-from mentaltrack.dynamics import PAN, PX, PY, THETA, TILT, TURRET, Abilities, RobotModel
-from mentaltrack.dynamics._validation import check_array, check_int, check_positive
-from mentaltrack.sensors import LabelledObservation
+from mentaltrack.dynamics import (
+    PAN,
+    PX,
+    PY,
+    THETA,
+    TILT,
+    TURRET,
+    Abilities,
+    RobotModel,
+    wrap_angle,
+)
+from mentaltrack.dynamics._validation import check_array, check_int, check_positive, frozen_array
+from mentaltrack.sensors import LabelledObservation, check_observation
 from mentaltrack.trackers.base import TrackerStep
 
 __all__ = ["MPCTracker", "MPCTrackerState", "resect_state", "match_cups"]
 
 
-def _wrap(a: Any) -> Any:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _frozen(a: Any) -> np.ndarray:
-    out = np.array(a, dtype=float)
-    out.setflags(write=False)
-    return out
 
 
-def _check_observation(name: str, observation: Any, m: int) -> LabelledObservation:
-    if not isinstance(observation, LabelledObservation):
-        raise TypeError(
-            f"{name} must be a LabelledObservation, got {type(observation).__name__}"
-        )
-    b = check_array(f"{name}.bearing", observation.bearing, last=(m,), ndim=1)
-    r = check_array(f"{name}.range", observation.range, last=(m,), ndim=1)
-    e = check_array(f"{name}.elevation", observation.elevation, last=(m,), ndim=1)
-    vis = np.asarray(observation.visible)
-    if vis.dtype != np.bool_ or vis.shape != (m,):
-        raise ValueError(
-            f"{name}.visible must be a bool array of shape ({m},), got dtype {vis.dtype} and"
-            f" shape {vis.shape}"
-        )
-    return LabelledObservation(b, r, e, vis)
 
 
 def resect_state(model: RobotModel, observation: LabelledObservation, joints: Any) -> np.ndarray:
@@ -130,7 +119,7 @@ def resect_state(model: RobotModel, observation: LabelledObservation, joints: An
     if not isinstance(model, RobotModel):
         raise TypeError(f"model must be a RobotModel, got {type(model).__name__}")
     m = model.n_landmarks
-    obs = _check_observation("observation", observation, m)
+    obs = check_observation("observation", observation, m)
     j = check_array("joints", joints, last=(2,), ndim=1)
     use = obs.visible & (obs.range > 0.0)
     n_use = int(use.sum())
@@ -150,7 +139,7 @@ def resect_state(model: RobotModel, observation: LabelledObservation, joints: An
             model.landmarks, k, float(obs.bearing[k]), float(obs.range[k]), others,
             obs.bearing[others],
         )
-    x[THETA] = _wrap(gaze - j[0] - j[1])
+    x[THETA] = wrap_angle(gaze - j[0] - j[1])
     x[TURRET], x[PAN] = j
     hz = model.landmark_height - model.params.camera_height
     x[TILT] = float(np.mean(np.arctan2(hz, obs.range[use]) - obs.elevation[use]))
@@ -171,7 +160,7 @@ def _resect_one(
 
     def residual(gam: np.ndarray) -> np.ndarray:
         d = lo - position(gam)[:, None, :]
-        return _wrap(_wrap(gam[:, None] - np.arctan2(d[..., 1], d[..., 0])) - b_others)
+        return wrap_angle(wrap_angle(gam[:, None] - np.arctan2(d[..., 1], d[..., 0])) - b_others)
 
     grid = np.linspace(-math.pi, math.pi, 3600, endpoint=False)
     g = float(grid[np.argmin(np.sum(residual(grid) ** 2, axis=1))])
@@ -186,7 +175,7 @@ def _resect_one(
         g -= step
         if abs(step) < 1e-13:
             break
-    return position(np.array([g]))[0], _wrap(g)
+    return position(np.array([g]))[0], wrap_angle(g)
 
 
 def match_cups(
@@ -234,8 +223,10 @@ def match_cups(
     pr = check_array("predicted_range", predicted_range, last=(m,), ndim=1)
     gb = check_positive("gate_bearing", gate_bearing)
     gr = check_positive("gate_range", gate_range)
-    cost = (_wrap(b[:, None] - pb[None, :]) / gb) ** 2 + ((r[:, None] - pr[None, :]) / gr) ** 2
-    ok = (np.abs(_wrap(b[:, None] - pb[None, :])) < gb) & (np.abs(r[:, None] - pr[None, :]) < gr)
+    db = wrap_angle(b[:, None] - pb[None, :])
+    dr = r[:, None] - pr[None, :]
+    cost = (db / gb) ** 2 + (dr / gr) ** 2
+    ok = (np.abs(db) < gb) & (np.abs(dr) < gr)
     best, best_score = np.full(k, -1), (0, 0.0)
     for choice in itertools.product(range(-1, m), repeat=k):
         slots = [c for c in choice if c >= 0]
@@ -285,7 +276,7 @@ class MPCTrackerState:
 
     def __post_init__(self) -> None:
         x_hat = check_array("x_hat", self.x_hat, last=(6,), ndim=1)
-        object.__setattr__(self, "x_hat", _frozen(x_hat))
+        object.__setattr__(self, "x_hat", frozen_array(x_hat))
         object.__setattr__(self, "target", check_int("target", self.target, minimum=0))
         if self.warm is not None and not isinstance(self.warm, MPCWarmStart):
             raise TypeError(f"warm must be an MPCWarmStart or None, got {type(self.warm).__name__}")
@@ -424,7 +415,7 @@ class MPCTracker:
         x = state.x_hat
         n_visible = n_used = 0
         if observation is not None:
-            obs = _check_observation("observation", observation, m)
+            obs = check_observation("observation", observation, m)
             n_visible = int(obs.visible.sum())
             if self.use_observations:
                 x, n_used = self._correct(x, obs)
@@ -437,7 +428,7 @@ class MPCTracker:
         )
         u = np.concatenate([u_m, sol.joint_rates, [0.0]])
         x_next = model.f(x, u)
-        belief = _frozen(model.bearing(x_next))
+        belief = frozen_array(model.bearing(x_next))
         new_state = MPCTrackerState(x_next, state.target, sol.warm)
         return TrackerStep(
             state=new_state,
@@ -471,7 +462,7 @@ class MPCTracker:
         out = np.array(x, dtype=float)
         if slots.size >= 2:
             out[[PX, PY]], gaze = _procrustes(model.landmarks[slots], det_b, det_r)
-            out[THETA] = x[THETA] + _wrap(gaze - x[TURRET] - x[PAN] - x[THETA])
+            out[THETA] = x[THETA] + wrap_angle(gaze - x[TURRET] - x[PAN] - x[THETA])
         elif slots.size == 1:
-            out[THETA] = x[THETA] + _wrap(float(det_b[0]) - float(y[slots[0]]))
+            out[THETA] = x[THETA] + wrap_angle(float(det_b[0]) - float(y[slots[0]]))
         return out, int(slots.size)

@@ -37,8 +37,14 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.controllers import GazeServo
-from mentaltrack.dynamics import Abilities, RobotParams, point_in_next_frame
-from mentaltrack.dynamics._validation import check_array, check_int, check_interval, check_positive
+from mentaltrack.dynamics import Abilities, RobotParams, point_in_next_frame, wrap_angle
+from mentaltrack.dynamics._validation import (
+    check_array,
+    check_int,
+    check_interval,
+    check_positive,
+    frozen_array,
+)
 from mentaltrack.sensors import LabelledObservation
 from mentaltrack.trackers.base import TrackerStep
 
@@ -47,8 +53,6 @@ __all__ = ["ServoTracker", "ServoState", "max_gaze_rate", "integrate_joints"]
 _TWO_PI = 2.0 * math.pi
 
 
-def _wrap(a: Any) -> Any:
-    return (a + math.pi) % _TWO_PI - math.pi
 
 
 def max_gaze_rate(abilities: Abilities, params: RobotParams) -> float:
@@ -139,10 +143,6 @@ def _integrate_joints(
     return out
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
 
 
 _F64 = np.dtype(np.float64)
@@ -245,9 +245,9 @@ class ServoState:
         t = check_int("target", self.target, minimum=0)
         if t >= m:
             raise ValueError(f"target must be < the number of cups {m}, got {t}")
-        object.__setattr__(self, "bearing", _frozen(b))
-        object.__setattr__(self, "range", _frozen(r))
-        object.__setattr__(self, "joints", _frozen(j))
+        object.__setattr__(self, "bearing", frozen_array(b))
+        object.__setattr__(self, "range", frozen_array(r))
+        object.__setattr__(self, "joints", frozen_array(j))
         object.__setattr__(self, "target", t)
 
 
@@ -410,12 +410,12 @@ class ServoTracker:
         rates = self.abilities.joint_rates(u_v)
         joints = _integrate_joints(turret, pan, float(rates[0]), float(rates[1]), self.params)
         turned = float(joints[0] + joints[1]) - gb
-        belief = _frozen(_wrap(b_next + turned))
+        belief = frozen_array(wrap_angle(b_next + turned))
         new = ServoState(belief, r_next, joints, t)
         return TrackerStep(
             state=new,
             gaze_rate=u_v,
-            joint_rates=_frozen(rates),
+            joint_rates=frozen_array(rates),
             belief=belief,
             ok=True,
             info={"range": new.range, "n_visible": n_visible},
