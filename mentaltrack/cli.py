@@ -23,7 +23,7 @@ from collections.abc import Sequence
 __all__ = ["main", "build_parser"]
 
 _BACKENDS = ("loky", "threading", "multiprocessing", "dask", "ray")
-_DEFAULT_TRACKERS = "learned,ekf,mpc"  # kept equal to experiment.TRACKER_NAMES (a test checks)
+_DEFAULT_TRACKERS = "learned,ekf,mpc"  # kept equal to config.TRACKER_NAMES (a test checks)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -106,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _check_args(args: argparse.Namespace) -> dict:
     """Validate the parsed arguments; return what the command needs (no heavy import)."""
-    from mentaltrack.tasks.experiment import EXTRA_TRACKER_NAMES, TRACKER_NAMES
+    from mentaltrack.tasks.config import TRACKER_NAMES
+    from mentaltrack.tasks.registry import EXTRA_TRACKER_NAMES
 
     names = [n.strip() for n in args.trackers.split(",")]
     known = TRACKER_NAMES + EXTRA_TRACKER_NAMES
@@ -151,7 +152,7 @@ def _check_args(args: argparse.Namespace) -> dict:
 
 def _check_writable(out: str) -> None:
     """Fail unless ``out`` is or can be made a writable folder; create nothing."""
-    from mentaltrack.tasks.experiment import check_output_dir
+    from mentaltrack.tasks.store import check_output_dir
 
     try:
         check_output_dir(out, create=False)
@@ -160,7 +161,7 @@ def _check_writable(out: str) -> None:
 
 
 def _config(args: argparse.Namespace, trackers: tuple) -> object:
-    from mentaltrack.tasks.experiment import ExperimentConfig
+    from mentaltrack.tasks.config import ExperimentConfig
 
     changes: dict = {"seed": args.seed, "trackers": trackers}
     if args.runs is not None:
@@ -213,7 +214,7 @@ def _run(args: argparse.Namespace, checked: dict) -> int:
         args.jobs = 1
     with _backend_context(args):
         if args.command == "reproduce":
-            from mentaltrack.tasks.experiment import reproduce
+            from mentaltrack.tasks.reproduction import reproduce
 
             result = reproduce(config, args.out, n_jobs=args.jobs, backend=args.backend,
                                progress=args.progress)

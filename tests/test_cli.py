@@ -14,7 +14,8 @@ import sys
 from pathlib import Path
 
 from mentaltrack import cli
-from mentaltrack.tasks.experiment import EXTRA_TRACKER_NAMES, TRACKER_NAMES
+from mentaltrack.tasks.config import TRACKER_NAMES
+from mentaltrack.tasks.registry import EXTRA_TRACKER_NAMES
 
 ROOT = Path(__file__).resolve().parent.parent
 HEAVY = ("torch", "casadi", "control", "filterpy", "matplotlib", "joblib", "scipy", "tqdm")
@@ -131,12 +132,12 @@ def test_reproduce_writes_the_outputs_and_a_rerun_reuses_every_run(tmp_path, cap
 
 
 def test_interrupt_exits_130_with_a_resume_hint(tmp_path, capsys, monkeypatch):
-    import mentaltrack.tasks.experiment as experiment
+    import mentaltrack.tasks.reproduction as reproduction
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(experiment, "reproduce", interrupted)
+    monkeypatch.setattr(reproduction, "reproduce", interrupted)
     code = cli.main(["reproduce", "--out", str(tmp_path), "--trackers", "ekf", "--no-progress"])
     assert code == 130
     err = capsys.readouterr().err

@@ -1,4 +1,5 @@
-"""Tests of the three-cups experiment machinery (``mentaltrack.tasks.experiment``).
+"""Tests of the three-cups experiment machinery (``mentaltrack.tasks.config``, ``registry``, ``store``,
+``results``, ``experiment``, ``reproduction``).
 
 The oracles are stand-in trackers whose answers are known without running
 them: a *still* tracker that never moves the head must choose exactly the
@@ -20,23 +21,18 @@ import pytest
 
 from mentaltrack.dynamics import Abilities, RobotParams, point_in_next_frame, stage
 from mentaltrack.tasks import ThreeCupsScene
-from mentaltrack.tasks.experiment import (
+from mentaltrack.tasks.config import (
     CURRICULA,
     TRACKER_NAMES,
     ExperimentConfig,
-    ExperimentResult,
-    RunRecord,
-    TrackerSpec,
-    Trained,
-    atomic_write,
-    check_output_dir,
-    evaluate_run,
-    reproduce,
-    run_experiment,
     run_seed,
     stage_abilities,
-    tracker_specs,
 )
+from mentaltrack.tasks.experiment import evaluate_run, run_experiment
+from mentaltrack.tasks.registry import TrackerSpec, tracker_specs
+from mentaltrack.tasks.reproduction import reproduce
+from mentaltrack.tasks.results import ExperimentResult
+from mentaltrack.tasks.store import RunRecord, Trained, atomic_write, check_output_dir
 from mentaltrack.trackers import TrackerStep
 
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import pytest
 
-from mentaltrack.tasks.experiment import ExperimentConfig, run_experiment
+from mentaltrack.tasks.config import ExperimentConfig
+from mentaltrack.tasks.experiment import run_experiment
 from mentaltrack.tasks.scoring import paper_claims
 
 
@@ -48,7 +49,7 @@ def test_classical_trackers_reproduce_the_paper_at_the_defaults(tracker):
 def test_learned_tracker_reproduces_the_paper_at_the_defaults():
     import importlib.util
 
-    from mentaltrack.tasks.experiment import tracker_specs
+    from mentaltrack.tasks.registry import tracker_specs
 
     if importlib.util.find_spec("mentaltrack.trackers.learned") is None:
         pytest.skip("the learned tracker is not available")

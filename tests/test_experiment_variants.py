@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from test_experiment import SPECS, small
 
-from mentaltrack.tasks.experiment import reproduce, run_experiment
+from mentaltrack.tasks.experiment import run_experiment
+from mentaltrack.tasks.reproduction import reproduce
 from mentaltrack.tasks.variants import (
     FAMILIES,
     Variant,

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from mentaltrack.tasks.experiment import ExperimentResult, atomic_write
+from mentaltrack.tasks.results import ExperimentResult
+from mentaltrack.tasks.store import atomic_write
 from mentaltrack.tasks.scene import CUP_LABELS
 
 __all__ = [

@@ -36,15 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from mentaltrack.tasks.experiment import (
-    ExperimentConfig,
-    ExperimentResult,
-    TrackerSpec,
-    atomic_write,
-    check_output_dir,
-    run_experiment,
-    tracker_specs,
-)
+from mentaltrack.tasks.config import ExperimentConfig
+from mentaltrack.tasks.experiment import run_experiment
+from mentaltrack.tasks.registry import TrackerSpec, tracker_specs
+from mentaltrack.tasks.results import ExperimentResult
+from mentaltrack.tasks.store import atomic_write, check_output_dir
 from mentaltrack.tasks.scoring import Rate
 
 __all__ = [

@@ -1,0 +1,300 @@
+"""The tracker registry: how an experiment builds, trains and checks each tracker.
+
+A :class:`TrackerSpec` says how to make one kind of tracker for one test trip
+(``build``, given a :class:`BuildContext`), how to train it for a batch of runs
+when it learns (``train``, given a :class:`TrainContext`, returning one
+:class:`~mentaltrack.tasks.store.Trained` per run) and how to check a
+configuration before any work (``check``). :func:`tracker_specs` gives the
+library's own trackers; :func:`resolve_specs` adds a user's and checks the
+configuration against them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mentaltrack.dynamics import Abilities
+from mentaltrack.sensors import Camera, Odometry
+from mentaltrack.tasks.config import ExperimentConfig, instruments
+from mentaltrack.tasks.store import Trained
+from mentaltrack.trackers.base import MentalTracker
+
+__all__ = [
+    "EXTRA_TRACKER_NAMES",
+    "BuildContext",
+    "TrainContext",
+    "TrackerSpec",
+    "tracker_specs",
+    "resolve_specs",
+]
+
+#: Further trackers that can be named but are not run by default.
+EXTRA_TRACKER_NAMES: tuple[str, ...] = ("servo",)
+#: Smallest measurement noise given to a filter (a filter needs R > 0), rad or m.
+_NOISE_FLOOR = 1e-6
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """What a tracker builder is given to make one tracker for one test trip.
+
+    Attributes
+    ----------
+    config : ExperimentConfig
+        The experiment.
+    abilities : Abilities
+        The stage's abilities (under the locomotion switch); the tracker's
+        ``abilities`` must equal them.
+    stage : int
+        Stage number.
+    run : int
+        Run index.
+    camera : Camera
+        The camera of the test (field of view, noise).
+    odometry : Odometry
+        The actuation noise of the test.
+    model : object or None
+        The trained model of this (stage, run) for a learning tracker, else None.
+    options : dict
+        ``config.tracker_options`` for this tracker (may be empty).
+    """
+
+    config: ExperimentConfig
+    abilities: Abilities
+    stage: int
+    run: int
+    camera: Camera
+    odometry: Odometry
+    model: Any
+    options: dict
+
+
+@dataclass(frozen=True)
+class TrainContext:
+    """What a trainer is given to train one stage for a batch of runs.
+
+    Attributes
+    ----------
+    config : ExperimentConfig
+        The experiment (``training`` holds the hyperparameters).
+    abilities : Abilities
+        Abilities to train in.
+    stage : int
+        Stage number trained (0 for the all-at-once training).
+    runs : tuple of int
+        Run indices of the batch.
+    seeds : tuple of numpy.random.SeedSequence
+        One independent stream per run, same order.
+    init : tuple or None
+        Each run's starting model (the previous stage's, staged curriculum),
+        or None to start from scratch.
+    options : dict
+        ``config.tracker_options`` for this tracker.
+    """
+
+    config: ExperimentConfig
+    abilities: Abilities
+    stage: int
+    runs: tuple[int, ...]
+    seeds: tuple[np.random.SeedSequence, ...]
+    init: tuple[Any, ...] | None
+    options: dict
+
+
+@dataclass(frozen=True)
+class TrackerSpec:
+    """How the experiment makes one kind of tracker.
+
+    Parameters
+    ----------
+    name : str
+        Tracker name (as in ``ExperimentConfig.trackers``).
+    build : callable
+        ``build(ctx: BuildContext) -> MentalTracker`` for one test trip.
+    train : callable or None
+        For a learning tracker, ``train(ctx: TrainContext) -> list[Trained]``,
+        one per run of the batch; it must give each run the same result
+        whatever the batch. None for a tracker that does not learn.
+    check : callable or None
+        ``check(config: ExperimentConfig) -> None``, raising ``ValueError`` or
+        ``TypeError`` when the configuration does not suit this tracker
+        (e.g. unknown ``training`` entries); called before any work.
+    """
+
+    name: str
+    build: Callable[[BuildContext], MentalTracker]
+    train: Callable[[TrainContext], Sequence[Trained]] | None = None
+    check: Callable[[ExperimentConfig], None] | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise TypeError(f"name must be a non-empty str, got {self.name!r}")
+        if not callable(self.build):
+            raise TypeError(f"build must be callable, got {self.build!r}")
+        if self.train is not None and not callable(self.train):
+            raise TypeError(f"train must be callable or None, got {self.train!r}")
+        if self.check is not None and not callable(self.check):
+            raise TypeError(f"check must be callable or None, got {self.check!r}")
+
+
+def tracker_specs() -> dict[str, TrackerSpec]:
+    """The library's trackers as :class:`TrackerSpec` (imports nothing heavy).
+
+    Returns
+    -------
+    dict of str to TrackerSpec
+        ``learned``, ``ekf``, ``mpc`` and ``servo``.
+    """
+    return {
+        "learned": TrackerSpec("learned", _learned_build, _learned_train, _learned_check),
+        "ekf": TrackerSpec("ekf", _ekf_build),
+        "mpc": TrackerSpec("mpc", _mpc_build),
+        "servo": TrackerSpec("servo", _servo_build),
+    }
+
+
+_TRAINING_KEYS = ("teacher", "experience")
+
+
+def _learned_setup(training: Mapping[str, Any]) -> tuple[Any, Any]:
+    """``config.training`` as a DistalTeacher and an ExperienceConfig (validated)."""
+    from mentaltrack.learners import DistalTeacher, ExperienceConfig, StopRule
+
+    unknown = sorted(set(training) - set(_TRAINING_KEYS))
+    if unknown:
+        raise ValueError(
+            f"training must have only the keys {_TRAINING_KEYS} for the learned tracker, "
+            f"got {unknown}"
+        )
+    teacher = dict(training.get("teacher", {}))
+    for k in ("forward_stop", "inverse_stop"):
+        if isinstance(teacher.get(k), dict):
+            teacher[k] = StopRule(**teacher[k])
+    if "betas" in teacher:
+        teacher["betas"] = tuple(teacher["betas"])
+    teacher.setdefault("progress", False)
+    experience = dict(training.get("experience", {}))
+    if "radius_range" in experience:
+        experience["radius_range"] = tuple(experience["radius_range"])
+    try:
+        return DistalTeacher(**teacher), ExperienceConfig(**experience)
+    except TypeError as exc:
+        raise TypeError(f"training has a bad entry: {exc}") from None
+
+
+def _learned_check(config: ExperimentConfig) -> None:
+    _learned_setup(config.training)
+
+
+def _learned_train(ctx: TrainContext) -> list[Trained]:
+    """Distal-teacher training of one stage for a batch of runs (NumPy, vectorised)."""
+    from mentaltrack.learners import generate_experience
+
+    cfg = ctx.config
+    teacher, exp_config = _learned_setup(cfg.training)
+    camera, odometry = instruments(cfg)
+    model = cfg.scene.robot_model(cfg.robot)
+    exp = generate_experience(model, ctx.abilities, list(ctx.seeds), exp_config,
+                              camera=camera, odometry=odometry)
+    teacher.fit(exp, init=None if ctx.init is None else list(ctx.init))
+    res = teacher.result_
+    out = []
+    for i, pair in enumerate(teacher.pairs_):
+        fwd, inv = int(res.forward.steps[i]), int(res.inverse.steps[i])
+        out.append(Trained(pair, {
+            "steps": fwd + inv,
+            "forward_steps": fwd,
+            "inverse_steps": inv,
+            "forward_converged": bool(res.forward.converged[i]),
+            "inverse_converged": bool(res.inverse.converged[i]),
+            "forward_error": float(res.forward.final_error[i]),
+            "inverse_error": float(res.inverse.final_error[i]),
+            "stage": ctx.stage,
+        }))
+    return out
+
+
+def _learned_build(ctx: BuildContext) -> MentalTracker:
+    from mentaltrack.trackers.learned import LearnedTracker
+
+    return LearnedTracker(ctx.model, abilities=ctx.abilities, params=ctx.config.robot,
+                          **ctx.options)
+
+
+def _ekf_build(ctx: BuildContext) -> MentalTracker:
+    from mentaltrack.trackers.ekf import EKFTracker
+
+    cfg = ctx.config
+    kwargs: dict[str, Any] = dict(
+        params=cfg.robot,
+        odometry=ctx.odometry,
+        bearing_noise=max(cfg.bearing_noise, _NOISE_FLOOR),
+        range_noise=max(cfg.range_noise, _NOISE_FLOOR),
+    )
+    kwargs.update(ctx.options)
+    return EKFTracker(ctx.abilities, **kwargs)
+
+
+def _mpc_build(ctx: BuildContext) -> MentalTracker:
+    from mentaltrack.controllers.mpc import GazeMPC
+    from mentaltrack.trackers.mpc import MPCTracker
+
+    options = dict(ctx.options)
+    tracker_kw = {k: options.pop(k) for k in ("use_observations",) if k in options}
+    model = ctx.config.scene.robot_model(ctx.config.robot)
+    return MPCTracker(GazeMPC(model, **options), ctx.abilities, **tracker_kw)
+
+
+def _servo_build(ctx: BuildContext) -> MentalTracker:
+    from mentaltrack.trackers.servo import ServoTracker
+
+    return ServoTracker(ctx.abilities, params=ctx.config.robot, **ctx.options)
+
+
+def resolve_specs(
+    config: ExperimentConfig, specs: Mapping[str, TrackerSpec] | None = None
+) -> dict[str, TrackerSpec]:
+    """The specs of the configuration's trackers, checked against the configuration.
+
+    Parameters
+    ----------
+    config : ExperimentConfig
+        Names the trackers (``config.trackers``).
+    specs : dict of str to TrackerSpec, optional
+        Trackers to use in addition to (or instead of) the library's, by name.
+
+    Returns
+    -------
+    dict of str to TrackerSpec
+        Every available spec (the library's, updated with ``specs``).
+
+    Raises
+    ------
+    ValueError
+        When ``config.trackers`` names an unknown tracker, or a spec's
+        ``check`` refuses the configuration.
+    TypeError
+        When ``specs`` is not a mapping of names to :class:`TrackerSpec`.
+    """
+    if not isinstance(config, ExperimentConfig):
+        raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
+    available = tracker_specs()
+    if specs is not None:
+        if not isinstance(specs, Mapping) or not all(
+            isinstance(v, TrackerSpec) for v in specs.values()
+        ):
+            raise TypeError(f"specs must map names to TrackerSpec, got {specs!r:.200}")
+        available.update(specs)
+    unknown = [n for n in config.trackers if n not in available]
+    if unknown:
+        raise ValueError(
+            f"config.trackers must name known trackers {sorted(available)}, got unknown {unknown}"
+        )
+    for name in config.trackers:
+        if available[name].check is not None:
+            available[name].check(config)
+    return available
