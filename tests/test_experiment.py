@@ -35,6 +35,9 @@ from mentaltrack.tasks.results import ExperimentResult
 from mentaltrack.tasks.store import RunRecord, Trained, atomic_write, check_output_dir
 from mentaltrack.trackers import TrackerStep
 
+# SPECS holds more trackers than most configurations name: that is deliberate here
+pytestmark = pytest.mark.filterwarnings("ignore:specs .* are not named in config.trackers")
+
 
 def _wrap(a):
     return (a + math.pi) % (2 * math.pi) - math.pi

@@ -27,6 +27,9 @@ from mentaltrack.tasks.variants import (
     write_variants,
 )
 
+# SPECS holds more trackers than most configurations name: that is deliberate here
+pytestmark = pytest.mark.filterwarnings("ignore:specs .* are not named in config.trackers")
+
 
 def test_grid_families_and_changes():
     base = small(trackers=("dr", "gain"))

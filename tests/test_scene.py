@@ -307,7 +307,8 @@ def test_relabelling_the_target_rotates_the_predictions(scene):
     t = scene.target
     base = ThreeCupsScene(
         side=scene.side, cup_radius=scene.cup_radius, circle_radius=scene.circle_radius,
-        n_locations=scene.n_locations, orientation=scene.orientation + 2 * math.pi * t / 3,
+        n_locations=scene.n_locations,
+        orientation=float(wrap_angle(scene.orientation + 2 * math.pi * t / 3)),  # within one turn
         start_angle=scene.start_angle, target=0,
     )
     assume(_tie_free(scene) and _tie_free(base))
@@ -350,14 +351,14 @@ def test_circle_locomotion_commands(steps, dt):
         ({"side": 0.0}, ValueError, r"^side must be > 0"),
         ({"side": math.nan}, ValueError, r"^side must be finite"),
         ({"cup_radius": -0.01}, ValueError, r"^cup_radius must be >= 0"),
-        ({"cup_radius": 0.25}, ValueError, r"^cup_radius must be < side / 2"),
+        ({"cup_radius": 0.25}, ValueError, r"^cup_radius must be < half the smallest distance between cups, 0.25 m"),
         ({"circle_radius": -1.5}, ValueError, r"^circle_radius must be > 0"),
         ({"circle_radius": 0.3}, ValueError, r"^circle_radius must exceed"),
         ({"cup_height": math.inf}, ValueError, r"^cup_height must be finite"),
         ({"n_locations": 2}, ValueError, r"^n_locations must be >= 3"),
         ({"n_locations": 20.0}, TypeError, r"^n_locations must be an integer"),
-        ({"target": 3}, ValueError, r"^target must be 0, 1 or 2"),
-        ({"target": -1}, ValueError, r"^target must be 0, 1 or 2"),
+        ({"target": 3}, ValueError, r"^target must be a cup index in \[0, 3\)"),
+        ({"target": -1}, ValueError, r"^target must be a cup index in \[0, 3\)"),
         ({"target": True}, TypeError, r"^target must be an integer"),
         ({"orientation": math.inf}, ValueError, r"^orientation must be finite"),
         ({"start_angle": "north"}, TypeError, r"^start_angle must be a real number"),

@@ -19,8 +19,17 @@ __all__ = [
     "check_interval",
     "check_array",
     "check_int",
+    "check_angle",
+    "check_angle_std",
     "frozen_array",
 ]
+
+#: One turn, rad: the largest magnitude an angle parameter (a direction, a joint
+#: limit, a field of view) may have. A larger value is almost surely in degrees.
+ANGLE_BOUND = 2.0 * math.pi
+#: Largest standard deviation of an angle's noise, rad (57.3 deg): beyond it the
+#: angle is spread over the whole circle; a larger value is almost surely in degrees.
+ANGLE_STD_MAX = 1.0
 
 
 def _short(value: Any) -> str:
@@ -122,6 +131,43 @@ def check_array(
             f"{name} must be finite, got {arr[idx]!r} at index {idx} (shape {arr.shape})"
         )
     return arr
+
+
+def _degrees_hint(value: float) -> str:
+    """``"; in degrees? math.radians(v) = r rad"`` for a value that reads as degrees, else ``""``."""
+    if abs(value) > 720.0:
+        return ""
+    return f" (degrees by mistake? math.radians({value:g}) = {math.radians(value):.6g} rad)"
+
+
+def check_angle(name: str, value: Any, *, bound: float = ANGLE_BOUND) -> float:
+    """Return an angle in rad as a float, or raise unless finite with ``|value| <= bound``.
+
+    The bound (one turn by default) catches angles given in degrees: the
+    message names the likely mistake and the value in rad.
+    """
+    value = check_finite_scalar(name, value)
+    if abs(value) > bound:
+        raise ValueError(
+            f"{name} must be an angle in rad within [-{bound:.6g}, {bound:.6g}], got "
+            f"{value!r}{_degrees_hint(value)}"
+        )
+    return value
+
+
+def check_angle_std(name: str, value: Any, *, maximum: float = ANGLE_STD_MAX) -> float:
+    """Return the standard deviation of an angle's noise, rad, or raise unless in [0, maximum].
+
+    Above ``maximum`` (1 rad = 57.3 deg by default) the noise covers the whole
+    circle: the value is refused as degrees given by mistake, with the value in rad.
+    """
+    value = check_nonnegative(name, value)
+    if value > maximum:
+        raise ValueError(
+            f"{name} must be a standard deviation in rad <= {maximum:g} "
+            f"({math.degrees(maximum):.1f} deg), got {value!r}{_degrees_hint(value)}"
+        )
+    return value
 
 
 def frozen_array(value: Any, dtype: Any = float) -> np.ndarray:

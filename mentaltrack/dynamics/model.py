@@ -29,6 +29,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from mentaltrack.dynamics._validation import (
+    check_angle,
     check_array,
     check_finite_scalar,
     check_positive,
@@ -88,6 +89,9 @@ def _limits(name: str, value: Any) -> tuple[float, float]:
         raise TypeError(f"{name} must be a pair (low, high) of floats, got {value!r}") from exc
     if math.isnan(lo) or math.isnan(hi) or not lo < hi:
         raise ValueError(f"{name} must satisfy low < high (inf allowed), got {value!r}")
+    for end, v in (("low", lo), ("high", hi)):
+        if math.isfinite(v):  # an angle limit beyond one turn is degrees given by mistake
+            check_angle(f"{name} ({end})", v)
     return lo, hi
 
 
@@ -106,9 +110,10 @@ class RobotParams:
     turret_rate_max, pan_rate_max, tilt_rate_max : float
         Joint rate limits, rad/s.
     turret_limits, pan_limits, tilt_limits : tuple of float
-        Joint angle limits ``(low, high)``, rad; ``inf`` means unlimited. The
-        Nomad 200 turret turns without limit; the Sony EVI-D30 pans +/-100 deg
-        and tilts +/-25 deg.
+        Joint angle limits ``(low, high)``, rad; ``inf`` means unlimited, a
+        finite limit beyond one turn (``2 pi``) is refused as degrees given by
+        mistake. The Nomad 200 turret turns without limit; the Sony EVI-D30
+        pans +/-100 deg and tilts +/-25 deg.
     camera_height : float
         Height of the optical centre above the floor, m. The camera sits on the
         turret axis, above the base centre.

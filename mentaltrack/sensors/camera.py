@@ -16,7 +16,13 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.dynamics import TILT, RobotModel, wrap_angle
-from mentaltrack.dynamics._validation import check_array, check_interval, check_nonnegative
+from mentaltrack.dynamics._validation import (
+    check_angle,
+    check_angle_std,
+    check_array,
+    check_interval,
+    check_nonnegative,
+)
 
 __all__ = ["Camera", "Detections"]
 
@@ -65,7 +71,8 @@ class Camera:
     vertical_field_of_view : float
         Vertical field of view, rad, in (0, pi).
     bearing_noise, elevation_noise : float
-        Standard deviations of the angular measurement noise, rad.
+        Standard deviations of the angular measurement noise, rad, in [0, 1]
+        (a larger value is refused as degrees given by mistake).
     range_noise : float
         Standard deviation of the range noise, m.
 
@@ -90,10 +97,12 @@ class Camera:
         if not isinstance(self.model, RobotModel):
             raise TypeError(f"model must be a RobotModel, got {type(self.model).__name__}")
         check_nonnegative("cup_radius", self.cup_radius)
-        check_interval("field_of_view", self.field_of_view, 0.0, 2 * math.pi)
-        check_interval("vertical_field_of_view", self.vertical_field_of_view, 0.0, math.pi)
-        for name in ("bearing_noise", "range_noise", "elevation_noise"):
-            check_nonnegative(name, getattr(self, name))
+        for name, high in (("field_of_view", 2 * math.pi), ("vertical_field_of_view", math.pi)):
+            check_angle(name, getattr(self, name))  # names degrees given by mistake
+            check_interval(name, getattr(self, name), 0.0, high)
+        check_angle_std("bearing_noise", self.bearing_noise)
+        check_nonnegative("range_noise", self.range_noise)
+        check_angle_std("elevation_noise", self.elevation_noise)
 
     @property
     def n_cups(self) -> int:

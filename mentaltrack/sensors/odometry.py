@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from mentaltrack.dynamics import RobotParams
 from mentaltrack.dynamics._validation import check_array, check_nonnegative
 
 __all__ = ["Odometry", "Movement"]
@@ -60,7 +61,14 @@ class Odometry:
         """Covariance of the executed motion about the command, shape (2, 2)."""
         return np.diag([self.speed_noise**2, self.turn_noise**2])
 
-    def move(self, command: Any, self_produced: bool, rng: np.random.Generator) -> Movement:
+    def move(
+        self,
+        command: Any,
+        self_produced: bool,
+        rng: np.random.Generator,
+        *,
+        params: RobotParams | None = None,
+    ) -> Movement:
         """Execute a locomotion command.
 
         Parameters
@@ -72,6 +80,10 @@ class Odometry:
             Whether the robot produced the command itself.
         rng : numpy.random.Generator
             Source of the actuation noise.
+        params : RobotParams, optional
+            When given, a command beyond its ``v_max`` or ``omega_max`` is
+            refused: the wheels would saturate, and the efference copy would
+            report a motion that is not made.
 
         Returns
         -------
@@ -84,5 +96,14 @@ class Odometry:
         if not isinstance(self_produced, (bool, np.bool_)):
             raise TypeError(f"self_produced must be a bool, got {self_produced!r}")
         u = check_array("command", command, last=(2,))
+        if params is not None:
+            if not isinstance(params, RobotParams):
+                raise TypeError(f"params must be a RobotParams or None, got {params!r}")
+            limits = (params.v_max, params.omega_max)
+            if (np.abs(u) > limits).any():
+                raise ValueError(
+                    f"command must be within the rate limits |v| <= v_max={limits[0]:g} m/s, "
+                    f"|omega| <= omega_max={limits[1]:g} rad/s, got {u.tolist()!r:.120}"
+                )
         noise = rng.standard_normal(u.shape) * np.array([self.speed_noise, self.turn_noise])
         return Movement(executed=u + noise, efference_copy=u.copy() if self_produced else None)

@@ -1,6 +1,7 @@
 """The three-cups task: scene geometry, protocol, experiments and scoring.
 
-- :class:`ThreeCupsScene` -- cups, test locations, egocentric predictions (``scene``);
+- :class:`Scene` -- any cups, test locations, egocentric predictions; the paper's
+  :class:`ThreeCupsScene` (``scene``);
 - :func:`mental_tracking_trip` -- the closed loop of one test trip (``protocol``);
 - :func:`choose`, :func:`summarise_choices` -- choices and their summaries (``scoring``);
 - :class:`ExperimentConfig` -- everything that decides a result (``config``);
@@ -18,12 +19,13 @@ from mentaltrack.tasks.protocol import TripResult, mental_tracking_trip
 from mentaltrack.tasks.registry import TrackerSpec
 from mentaltrack.tasks.reproduction import reproduce
 from mentaltrack.tasks.results import ExperimentResult
-from mentaltrack.tasks.scene import CUP_LABELS, ThreeCupsScene
+from mentaltrack.tasks.scene import CUP_LABELS, Scene, ThreeCupsScene
 from mentaltrack.tasks.scoring import Rate, StageSummary, choose, summarise_choices
 from mentaltrack.tasks.store import RunRecord, Store
 from mentaltrack.tasks.variants import Variant, run_variants, variant_grid
 
 __all__ = [
+    "Scene",
     "ThreeCupsScene",
     "CUP_LABELS",
     "TripResult",

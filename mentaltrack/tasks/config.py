@@ -9,7 +9,8 @@ the independent random stream of every job (:func:`run_seed`) and the test's
 instruments (:func:`instruments`).
 
 Randomness: every job draws from its own stream, ``SeedSequence(seed,
-spawn_key=(tracker code, purpose, stage, run))``, so a run's result does not
+spawn_key=(tracker code, purpose, stage, run))`` (purpose 0 the test trip, 1
+the training, 2 the tracker's own generator), so a run's result does not
 depend on which other runs exist, nor on the order in which they are run.
 """
 
@@ -28,12 +29,14 @@ import numpy as np
 
 from mentaltrack.dynamics import Abilities, RobotParams, stage
 from mentaltrack.dynamics._validation import (
+    check_angle,
+    check_angle_std,
     check_int,
     check_interval,
     check_nonnegative,
 )
 from mentaltrack.sensors import Camera, Odometry
-from mentaltrack.tasks.scene import ThreeCupsScene
+from mentaltrack.tasks.scene import Scene, ThreeCupsScene
 
 __all__ = [
     "TRACKER_NAMES",
@@ -63,7 +66,7 @@ QUICK_TRAINING: dict = {
 
 #: Version of the on-disk run records; part of the config key.
 RECORD_FORMAT = 1
-_EVAL, _TRAIN = 0, 1
+_PURPOSES = {"test": 0, "train": 1, "build": 2}
 
 
 def json_ready(value: Any, name: str) -> Any:
@@ -142,8 +145,9 @@ class ExperimentConfig:
         :func:`run_experiment` as ``specs``).
     stages : tuple of int
         Developmental stages to test, from (1, 2, 3).
-    scene : ThreeCupsScene
-        Cups and test locations.
+    scene : Scene
+        Cups and test locations: any :class:`~mentaltrack.tasks.Scene` of
+        ``m >= 2`` cups (default the paper's :class:`~mentaltrack.tasks.ThreeCupsScene`).
     robot : RobotParams
         Robot parameters (``dt``, rate and joint limits).
     steps_per_location : int
@@ -151,7 +155,8 @@ class ExperimentConfig:
     field_of_view : float
         Horizontal field of view of the camera, rad, in (0, 2 pi).
     bearing_noise : float
-        Camera bearing (and elevation) noise, standard deviation, rad.
+        Camera bearing (and elevation) noise, standard deviation, rad, in
+        [0, 1] (a larger value is refused as degrees given by mistake).
     range_noise : float
         Camera range noise, standard deviation, m.
     speed_noise, turn_noise : float
@@ -195,7 +200,7 @@ class ExperimentConfig:
     seed: int = 0
     trackers: tuple[str, ...] = TRACKER_NAMES
     stages: tuple[int, ...] = (1, 2, 3)
-    scene: ThreeCupsScene = field(default_factory=ThreeCupsScene)
+    scene: Scene = field(default_factory=ThreeCupsScene)
     robot: RobotParams = field(default_factory=RobotParams)
     steps_per_location: int = 15
     field_of_view: float = math.radians(48.8)
@@ -234,16 +239,18 @@ class ExperimentConfig:
         if not stages or len(set(stages)) != len(stages) or not set(stages) <= {1, 2, 3}:
             raise ValueError(f"stages must be distinct values from (1, 2, 3), got {self.stages!r}")
         set_("stages", tuple(sorted(stages)))
-        if not isinstance(self.scene, ThreeCupsScene):
-            raise TypeError(f"scene must be a ThreeCupsScene, got {type(self.scene).__name__}")
+        if not isinstance(self.scene, Scene):
+            raise TypeError(f"scene must be a Scene, got {type(self.scene).__name__}")
         if not isinstance(self.robot, RobotParams):
             raise TypeError(f"robot must be a RobotParams, got {type(self.robot).__name__}")
         check_int("steps_per_location", self.steps_per_location, minimum=1)
         set_("steps_per_location", int(self.steps_per_location))
         # the trip round the circle must be within the base's speed limits
         self.scene.circle_locomotion(self.steps_per_location, self.robot.dt, self.robot)
+        check_angle("field_of_view", self.field_of_view)  # names degrees given by mistake
         set_("field_of_view", check_interval("field_of_view", self.field_of_view, 0.0, 2 * math.pi))
-        for name in ("bearing_noise", "range_noise", "speed_noise", "turn_noise"):
+        set_("bearing_noise", check_angle_std("bearing_noise", self.bearing_noise))
+        for name in ("range_noise", "speed_noise", "turn_noise"):
             set_(name, check_nonnegative(name, getattr(self, name)))
         set_("body_share", check_interval("body_share", self.body_share, 0, 1, closed=(True, True)))
         if self.locomotion not in LOCOMOTION_MODES:
@@ -255,8 +262,9 @@ class ExperimentConfig:
         set_("vision_during_move", bool(self.vision_during_move))
         if self.landmark is not None:
             lm = check_int("landmark", self.landmark)
-            if not 0 <= lm < 3:
-                raise ValueError(f"landmark must be None or a cup index 0, 1, 2, got {lm}")
+            m = self.scene.n_cups
+            if not 0 <= lm < m:
+                raise ValueError(f"landmark must be None or a cup index in [0, {m}), got {lm}")
             set_("landmark", lm)
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
@@ -319,12 +327,13 @@ class ExperimentConfig:
         Returns
         -------
         dict
-            Every field; ``scene`` and ``robot`` as dicts of their fields.
+            Every field; ``scene`` as :meth:`Scene.to_dict`, ``robot`` as a dict of
+            its fields.
         """
         d = _dataclass_dict(self)
         d["trackers"] = list(self.trackers)
         d["stages"] = list(self.stages)
-        d["scene"] = _dataclass_dict(self.scene)
+        d["scene"] = self.scene.to_dict()
         d["robot"] = _dataclass_dict(self.robot)
         return _encode(json_ready(_encode(d), "config"))
 
@@ -349,7 +358,7 @@ class ExperimentConfig:
             raise ValueError(f"data has unknown field(s) {sorted(unknown)}")
         d = dict(data)
         if "scene" in d:
-            d["scene"] = ThreeCupsScene(**d["scene"])
+            d["scene"] = Scene.from_dict(d["scene"])
         if "robot" in d:
             robot = dict(d["robot"])
             for k, v in robot.items():
@@ -442,8 +451,9 @@ def run_seed(
         Stage number (0 for a training that serves every stage).
     run : int
         Run index (>= 0).
-    purpose : {"test", "train"}
-        The test trip or the training of that (tracker, stage, run).
+    purpose : {"test", "train", "build"}
+        The test trip, the training, or the tracker built for the trip
+        (``BuildContext.rng``) of that (tracker, stage, run).
 
     Returns
     -------
@@ -456,9 +466,9 @@ def run_seed(
         raise TypeError(f"tracker must be a str, got {tracker!r}")
     s = check_int("stage", stage, minimum=0)
     r = check_int("run", run, minimum=0)
-    if purpose not in ("test", "train"):
-        raise ValueError(f"purpose must be 'test' or 'train', got {purpose!r}")
-    p = _EVAL if purpose == "test" else _TRAIN
+    if purpose not in _PURPOSES:
+        raise ValueError(f"purpose must be one of {tuple(_PURPOSES)}, got {purpose!r}")
+    p = _PURPOSES[purpose]
     return np.random.SeedSequence(config.seed, spawn_key=(_code(tracker), p, s, r))
 
 

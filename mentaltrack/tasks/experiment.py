@@ -94,6 +94,8 @@ def evaluate_run(
     ctx = BuildContext(
         config, abilities, k, r, camera, odometry, model,
         dict(config.tracker_options.get(spec.name, {})),
+        rng=np.random.default_rng(run_seed(config, spec.name, k, r, purpose="build")),
+        dt=config.robot.dt,
     )
     tracker = spec.build(ctx)
     if not isinstance(tracker, MentalTracker):
@@ -346,7 +348,8 @@ def run_experiment(
         for k in config.stages:
             chosen = np.stack([done[(name, k, r)].chosen for r in range(config.runs)])
             summaries[name][k] = summarise_choices(
-                chosen, scene.target, scene.egocentric_prediction, scene.occluded()
+                chosen, scene.target, scene.egocentric_prediction, scene.occluded(),
+                n_cups=scene.n_cups,
             )
     return ExperimentResult(
         config=config,

@@ -1,4 +1,4 @@
-"""The three-cups test trip: mental tracking while being moved (or moving) round the cups.
+"""The cups test trip: mental tracking while being moved (or moving) round the cups.
 
 This is the closed loop of the experiment, kept short so that it can be read
 at a glance. At location 0 the robot sees the cups and has the target labelled;
@@ -7,21 +7,34 @@ in stages 1-2, by itself in stage 3). Without vision, the head follows the
 tracker's gaze commands only. At every location the robot *chooses* the cup
 nearest the centre of its real field of view (smallest ``|bearing|`` given the
 real head angles), which is what the paper's figures 6 and 7 plot.
+
+What moves the robot is the locomotion and each step's ``joint_rates`` (turret,
+pan), nothing else; the choice is made from the true view, not from the belief
+(which serves the landmark variant and diagnostics). So the trip checks, at
+every step, what the tracker returns (:func:`mental_tracking_trip`, Notes), and
+refuses a tracker built for another time step than the trip's.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from mentaltrack.dynamics import PAN, TURRET, RobotParams
-from mentaltrack.dynamics._validation import check_int
+from mentaltrack.dynamics import PAN, TURRET, Abilities, RobotModel, RobotParams
+from mentaltrack.dynamics._validation import check_int, check_positive
 from mentaltrack.sensors import Camera, LabelledObservation, Odometry, associate, label_initial
-from mentaltrack.tasks.scene import ThreeCupsScene
-from mentaltrack.trackers.base import MentalTracker
+from mentaltrack.tasks.scene import Scene
+from mentaltrack.trackers.base import MentalTracker, TrackerStep
 
-__all__ = ["TripResult", "mental_tracking_trip"]
+__all__ = ["TripResult", "mental_tracking_trip", "tracker_dt", "check_tracker_step"]
+
+_PI = math.pi
+_F64 = np.dtype(np.float64)
+#: Relative tolerance of ``sum(joint_rates) == gaze_rate`` (a few rounding errors).
+_SUM_RTOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -57,9 +70,137 @@ class TripResult:
     chosen: np.ndarray
 
 
+def tracker_dt(tracker: Any) -> float | None:
+    """The time step a tracker was built for, s, or None when it does not say.
+
+    Parameters
+    ----------
+    tracker : object
+        A mental tracker.
+
+    Returns
+    -------
+    float or None
+        Its ``dt`` attribute; else the ``dt`` of its ``params`` (a
+        :class:`~mentaltrack.dynamics.RobotParams`) or of its ``model`` (a
+        :class:`~mentaltrack.dynamics.RobotModel`); else None. The library's
+        trackers all give one.
+    """
+    dt = getattr(tracker, "dt", None)
+    if dt is None:
+        params = getattr(tracker, "params", None)
+        if isinstance(params, RobotParams):
+            dt = params.dt
+        else:
+            model = getattr(tracker, "model", None)
+            if isinstance(model, RobotModel):
+                dt = model.dt
+    return None if dt is None else check_positive("tracker dt", dt)
+
+
+def _float_array(value: Any) -> np.ndarray | None:
+    """``value`` as a float64 array (itself when it is one), or None when it is not numeric."""
+    if type(value) is np.ndarray and value.dtype is _F64:
+        return value
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+
+
+def _step_problem(out: Any, m: int, turret_free: bool) -> tuple[type, str] | None:
+    """What is wrong with one step's result, as (exception type, message), or None.
+
+    Plain Python on the common case (float64 arrays of the right shapes): a few
+    microseconds a step, no array allocated.
+    """
+    if not isinstance(out, TrackerStep):
+        return TypeError, f"step must return a TrackerStep, got {type(out).__name__}"
+    jr = _float_array(out.joint_rates)
+    if jr is None:
+        return TypeError, (f"joint_rates must be a real array of shape (2,), got "
+                           f"{out.joint_rates!r:.80}")
+    if jr.shape != (2,):
+        return ValueError, f"joint_rates must have shape (2,) (turret, pan), got shape {jr.shape}"
+    turret, pan = jr.tolist()
+    g = out.gaze_rate
+    if isinstance(g, (bool, np.bool_)) or not isinstance(g, (float, int, np.floating, np.integer)):
+        a = np.asarray(g)
+        if a.shape != () or a.dtype.kind not in "fiu":
+            return TypeError, f"gaze_rate must be a real number, got {g!r:.80}"
+    g = float(g)
+    if not math.isfinite(turret + pan + g):
+        return ValueError, (f"gaze_rate and joint_rates must be finite, got gaze_rate={g!r}, "
+                            f"joint_rates=({turret!r}, {pan!r})")
+    if abs(turret + pan - g) > _SUM_RTOL * max(1.0, abs(g)):
+        return ValueError, (
+            f"joint_rates (turret, pan) = ({turret:.6g}, {pan:.6g}) rad/s must sum to "
+            f"gaze_rate = {g:.6g} rad/s (only the joint rates move the head)"
+        )
+    if turret != 0.0 and not turret_free:
+        return ValueError, (
+            f"joint_rates turn the turret at {turret:.6g} rad/s, but the stage has no body "
+            "rotation (abilities.body_rotation is False): the gaze must be the pan's alone"
+        )
+    b = _float_array(out.belief)
+    if b is None:
+        return TypeError, f"belief must be a real array of shape ({m},), got {out.belief!r:.80}"
+    if b.shape != (m,):
+        return ValueError, (f"belief must have shape ({m},) (one bearing per cup), got shape "
+                            f"{b.shape}")
+    values = b.tolist()
+    if not (-_PI <= min(values) and max(values) <= _PI):  # NaN fails both
+        if not np.isfinite(b).all():
+            return ValueError, f"belief must be finite, got {values}"
+        hint = (" (degrees by mistake? wrap(radians(b)))"
+                if np.abs(b).max() <= 360.0 else " (wrap it)")
+        return ValueError, (f"belief must be bearings in rad within [-pi, pi], got "
+                            f"{np.round(b, 4).tolist()}{hint}")
+    if not isinstance(out.ok, (bool, np.bool_)):
+        return TypeError, f"ok must be a bool, got {out.ok!r:.80}"
+    return None
+
+
+def check_tracker_step(out: Any, n_cups: int, abilities: Abilities) -> TrackerStep:
+    """Check what a tracker's ``step`` returned, as the test trip does at every step.
+
+    Parameters
+    ----------
+    out : TrackerStep
+        The result of one :meth:`~mentaltrack.trackers.MentalTracker.step`.
+    n_cups : int
+        Number of cups ``m`` (>= 1).
+    abilities : Abilities
+        The stage the tracker acts in.
+
+    Returns
+    -------
+    TrackerStep
+        ``out``, when it passes.
+
+    Raises
+    ------
+    TypeError
+        When ``out`` is not a :class:`~mentaltrack.trackers.TrackerStep`, or a
+        field has the wrong type.
+    ValueError
+        When ``joint_rates`` is not finite of shape (2,), does not sum to
+        ``gaze_rate``, or turns the turret in a stage without body rotation;
+        or ``belief`` is not of shape (m,) within [-pi, pi] (a belief in
+        degrees is named as such).
+    """
+    m = check_int("n_cups", n_cups, minimum=1)
+    if not isinstance(abilities, Abilities):
+        raise TypeError(f"abilities must be an Abilities, got {type(abilities).__name__}")
+    problem = _step_problem(out, m, bool(abilities.body_rotation))
+    if problem is not None:
+        raise problem[0](problem[1])
+    return out
+
+
 def mental_tracking_trip(
     tracker: MentalTracker,
-    scene: ThreeCupsScene,
+    scene: Scene,
     rng: np.random.Generator,
     *,
     params: RobotParams | None = None,
@@ -69,21 +210,23 @@ def mental_tracking_trip(
     vision: bool = False,
     range_gate: float | None = 0.25,
 ) -> TripResult:
-    """Run one three-cups trip with a mental tracker.
+    """Run one test trip round the cups with a mental tracker.
 
     Parameters
     ----------
     tracker : MentalTracker
         The tracker; its ``abilities`` say whether the locomotion is
-        self-produced (an efference copy reaches it) or passive.
-    scene : ThreeCupsScene
-        Cups and test locations.
+        self-produced (an efference copy reaches it) or passive, and whether
+        the turret may serve the gaze.
+    scene : Scene
+        Cups and test locations (any number of cups).
     rng : numpy.random.Generator
         Source of camera and actuation noise.
     params : RobotParams, optional
         Robot parameters (default ``RobotParams()``).
     camera : Camera, optional
-        The camera (default: the scene's cups with default noise).
+        The camera (default: the scene's cups with default noise); it must
+        look at the scene's cups.
     odometry : Odometry, optional
         Actuation noise model (default ``Odometry()``).
     steps_per_location : int
@@ -100,30 +243,83 @@ def mental_tracking_trip(
     Returns
     -------
     TripResult
+
+    Raises
+    ------
+    ValueError
+        Before the trip, when the tracker was built for another time step
+        (:func:`tracker_dt`) than the robot's ``params.dt``, or the camera
+        looks at other cups; during it, at the first step whose result is
+        wrong (see Notes), naming the tracker and the step.
+    TypeError
+        When an argument, or a step's result, has the wrong type.
+
+    Notes
+    -----
+    The robot executes ``(u_m, turret_rate, pan_rate, 0)`` at each step:
+    the locomotion and the tracker's ``joint_rates``, clipped to the rate
+    limits by the model; ``gaze_rate`` is only reported. So every step's
+    :class:`~mentaltrack.trackers.TrackerStep` is checked
+    (:func:`check_tracker_step`): ``joint_rates`` finite of shape (2,) and
+    summing to ``gaze_rate`` (relative tolerance 1e-9), no turret rate in a
+    stage without body rotation, ``belief`` of shape (m,) within
+    :math:`[-\\pi, \\pi]` (rad, wrapped), ``ok`` a bool. The locomotion round
+    the circle is checked against ``v_max`` and ``omega_max`` before the trip
+    (:meth:`Scene.circle_locomotion`), so no efference copy reports a motion
+    beyond the robot's limits.
     """
-    if not isinstance(scene, ThreeCupsScene):
-        raise TypeError(f"scene must be a ThreeCupsScene, got {type(scene).__name__}")
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be a Scene, got {type(scene).__name__}")
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     if not isinstance(tracker, MentalTracker):
         raise TypeError(f"tracker must implement MentalTracker, got {type(tracker).__name__}")
+    abilities = tracker.abilities
+    if not isinstance(abilities, Abilities):
+        raise TypeError(f"tracker.abilities must be an Abilities, got {abilities!r:.80}")
+    if camera is not None and not isinstance(camera, Camera):
+        raise TypeError(f"camera must be a Camera or None, got {type(camera).__name__}")
+    if odometry is not None and not isinstance(odometry, Odometry):
+        raise TypeError(f"odometry must be an Odometry or None, got {type(odometry).__name__}")
+    if not isinstance(vision, (bool, np.bool_)):
+        raise TypeError(f"vision must be a bool, got {vision!r}")
+    if range_gate is not None:
+        check_positive("range_gate", range_gate)
     steps = check_int("steps_per_location", steps_per_location, minimum=1)
     model = scene.robot_model(params)
     camera = camera or Camera(model, scene.cup_radius)
+    if not np.array_equal(camera.model.landmarks, model.landmarks):
+        raise ValueError("camera must look at the scene's cups (camera.model.landmarks differ "
+                         "from scene.cups)")
     odometry = odometry or Odometry()
-    self_produced = bool(tracker.abilities.self_locomotion)
+    name = str(tracker.name)
+    built_for = tracker_dt(tracker)
+    if built_for is not None and built_for != model.dt:
+        raise ValueError(
+            f"tracker {name!r} was built for dt={built_for:g} s, but the trip steps the robot "
+            f"with dt={model.dt:g} s (params.dt): build it with the trip's RobotParams"
+        )
+    self_produced = bool(abilities.self_locomotion)
+    turret_free = bool(abilities.body_rotation)
+    m = scene.n_cups
+    locomotion = scene.circle_locomotion(steps, model.dt, model.params)
 
     x = scene.start_state()
     obs = label_initial(camera.observe(x, rng), model.bearing(x))
     state = tracker.reset(obs, x[[TURRET, PAN]], scene.target)
-    locomotion = scene.circle_locomotion(steps, model.dt, model.params)
 
     states, beliefs, rates, ok = [x], [obs.bearing], [], []
     observation: LabelledObservation | None = None
-    for u_m in locomotion:
+    for n, u_m in enumerate(locomotion):
         move = odometry.move(u_m, self_produced, rng)
         out = tracker.step(state, move.efference_copy, observation)
-        x = model.f(x, np.concatenate([move.executed, out.joint_rates, [0.0]]))
+        problem = _step_problem(out, m, turret_free)
+        if problem is not None:
+            kind, text = problem
+            raise kind(f"tracker {name!r} at step {n} of the trip (from location {n // steps}): "
+                       f"{text}")
+        joint_rates = np.asarray(out.joint_rates, dtype=float)
+        x = model.f(x, np.concatenate([move.executed, joint_rates, [0.0]]))
         if vision:
             predicted = LabelledObservation(out.belief, obs.range, obs.elevation, obs.visible)
             obs = associate(camera.observe(x, rng), predicted, range_gate=range_gate)

@@ -11,6 +11,7 @@ configuration against them.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -61,6 +62,14 @@ class BuildContext:
         The trained model of this (stage, run) for a learning tracker, else None.
     options : dict
         ``config.tracker_options`` for this tracker (may be empty).
+    rng : numpy.random.Generator
+        A generator for the tracker of this trip (e.g. a stochastic tracker's
+        own noise), seeded from its own stream, ``run_seed(config, name,
+        stage, run, purpose="build")``: independent of the trip's camera and
+        actuation noise, the same for the same (tracker, stage, run).
+    dt : float
+        The robot's time step, s (``config.robot.dt``); the trip refuses a
+        tracker built for another.
     """
 
     config: ExperimentConfig
@@ -71,6 +80,8 @@ class BuildContext:
     odometry: Odometry
     model: Any
     options: dict
+    rng: np.random.Generator
+    dt: float
 
 
 @dataclass(frozen=True)
@@ -160,8 +171,12 @@ def tracker_specs() -> dict[str, TrackerSpec]:
 _TRAINING_KEYS = ("teacher", "experience")
 
 
-def _learned_setup(training: Mapping[str, Any]) -> tuple[Any, Any]:
-    """``config.training`` as a DistalTeacher and an ExperienceConfig (validated)."""
+def _learned_setup(training: Mapping[str, Any], scene_target: int | None = None
+                   ) -> tuple[Any, Any]:
+    """``config.training`` as a DistalTeacher and an ExperienceConfig (validated).
+
+    The experience tracks ``scene_target`` unless ``training`` names its own.
+    """
     from mentaltrack.learners import DistalTeacher, ExperienceConfig, StopRule
 
     unknown = sorted(set(training) - set(_TRAINING_KEYS))
@@ -178,6 +193,8 @@ def _learned_setup(training: Mapping[str, Any]) -> tuple[Any, Any]:
         teacher["betas"] = tuple(teacher["betas"])
     teacher.setdefault("progress", False)
     experience = dict(training.get("experience", {}))
+    if scene_target is not None:  # learn to centre the scene's target (not only cup 0)
+        experience.setdefault("target", scene_target)
     if "radius_range" in experience:
         experience["radius_range"] = tuple(experience["radius_range"])
     try:
@@ -187,7 +204,7 @@ def _learned_setup(training: Mapping[str, Any]) -> tuple[Any, Any]:
 
 
 def _learned_check(config: ExperimentConfig) -> None:
-    _learned_setup(config.training)
+    _learned_setup(config.training, config.scene.target)
 
 
 def _learned_train(ctx: TrainContext) -> list[Trained]:
@@ -195,7 +212,7 @@ def _learned_train(ctx: TrainContext) -> list[Trained]:
     from mentaltrack.learners import generate_experience
 
     cfg = ctx.config
-    teacher, exp_config = _learned_setup(cfg.training)
+    teacher, exp_config = _learned_setup(cfg.training, cfg.scene.target)
     camera, odometry = instruments(cfg)
     model = cfg.scene.robot_model(cfg.robot)
     exp = generate_experience(model, ctx.abilities, list(ctx.seeds), exp_config,
@@ -231,6 +248,7 @@ def _ekf_build(ctx: BuildContext) -> MentalTracker:
     cfg = ctx.config
     kwargs: dict[str, Any] = dict(
         params=cfg.robot,
+        n_cups=cfg.scene.n_cups,
         odometry=ctx.odometry,
         bearing_noise=max(cfg.bearing_noise, _NOISE_FLOOR),
         range_noise=max(cfg.range_noise, _NOISE_FLOOR),
@@ -252,7 +270,8 @@ def _mpc_build(ctx: BuildContext) -> MentalTracker:
 def _servo_build(ctx: BuildContext) -> MentalTracker:
     from mentaltrack.trackers.servo import ServoTracker
 
-    return ServoTracker(ctx.abilities, params=ctx.config.robot, **ctx.options)
+    options = {"n_cups": ctx.config.scene.n_cups, **ctx.options}
+    return ServoTracker(ctx.abilities, params=ctx.config.robot, **options)
 
 
 def resolve_specs(
@@ -275,10 +294,17 @@ def resolve_specs(
     Raises
     ------
     ValueError
-        When ``config.trackers`` names an unknown tracker, or a spec's
-        ``check`` refuses the configuration.
+        When ``config.trackers`` names an unknown tracker, a spec is given
+        under another name than its own, or a spec's ``check`` refuses the
+        configuration.
     TypeError
         When ``specs`` is not a mapping of names to :class:`TrackerSpec`.
+
+    Warns
+    -----
+    UserWarning
+        When ``specs`` holds a tracker that ``config.trackers`` does not name
+        (it will not run).
     """
     if not isinstance(config, ExperimentConfig):
         raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
@@ -288,6 +314,16 @@ def resolve_specs(
             isinstance(v, TrackerSpec) for v in specs.values()
         ):
             raise TypeError(f"specs must map names to TrackerSpec, got {specs!r:.200}")
+        for key, spec in specs.items():
+            if key != spec.name:
+                raise ValueError(f"specs must map each spec's own name to it, got {key!r} for "
+                                 f"the spec named {spec.name!r}")
+        unused = [n for n in specs if n not in config.trackers]
+        if unused:
+            warnings.warn(
+                f"specs {unused} are not named in config.trackers {config.trackers}: they will "
+                "not run (add them to config.trackers)", UserWarning, stacklevel=3,
+            )
         available.update(specs)
     unknown = [n for n in config.trackers if n not in available]
     if unknown:

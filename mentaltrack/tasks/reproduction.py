@@ -100,14 +100,14 @@ def reproduce(
 
     Notes
     -----
-    ``summary.json`` holds ``scene`` (``cups`` [[x, y], ...], ``target``,
-    ``cup_radius``, ``field_of_view`` in rad, ``locations`` [[x, y, facing],
-    ...] with ``facing`` the world direction of the gaze at rest), the
-    geometry's ``egocentric_rate_geometry``, ``trackers`` (per tracker and
-    ``stage<k>``: ``p_A, p_B, p_C, correct, agree_egocentric,
-    agree_allocentric`` as means over runs, ``n`` runs, ``n_choices``,
-    ``n_scored`` and their ``ci95``), ``config`` and ``seconds`` (wall time of
-    the whole call, outputs included).
+    ``summary.json`` holds ``scene`` (``cups`` [[x, y], ...], ``labels``,
+    ``target``, ``cup_radius``, ``field_of_view`` in rad, ``locations``
+    [[x, y, facing], ...] with ``facing`` the world direction of the gaze at
+    rest), the geometry's ``egocentric_rate_geometry``, ``trackers`` (per
+    tracker and ``stage<k>``: ``p_<label>`` for every cup -- ``p_A, p_B, p_C``
+    for three -- ``correct, agree_egocentric, agree_allocentric`` as means
+    over runs, ``n`` runs, ``n_choices``, ``n_scored`` and their ``ci95``),
+    ``config`` and ``seconds`` (wall time of the whole call, outputs included).
     """
     t0 = time.perf_counter()
     config = ExperimentConfig() if config is None else config

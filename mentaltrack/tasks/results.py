@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from mentaltrack.tasks.config import ExperimentConfig
-from mentaltrack.tasks.scene import CUP_LABELS
 from mentaltrack.tasks.store import RunRecord
 
 __all__ = ["ExperimentResult"]
@@ -100,7 +99,7 @@ class ExperimentResult:
         """
         scene = self.config.scene
         trackers = {
-            name: {f"stage{k}": s.to_dict(CUP_LABELS) for k, s in by_stage.items()}
+            name: {f"stage{k}": s.to_dict(scene.labels) for k, s in by_stage.items()}
             for name, by_stage in self.summaries.items()
         }
         steps = _training_steps(self.records)
@@ -112,7 +111,7 @@ class ExperimentResult:
         return {
             "scene": {
                 "cups": scene.cups.tolist(),
-                "labels": list(CUP_LABELS),
+                "labels": list(scene.labels),
                 "target": scene.target,
                 "cup_radius": scene.cup_radius,
                 "field_of_view": self.config.field_of_view,

@@ -186,7 +186,7 @@ class StageSummary:
     Attributes
     ----------
     p : tuple of Rate, length m
-        Rate of choosing each cup (A, B, C), over all locations.
+        Rate of choosing each cup (A, B, C, ...), over all locations.
     correct : Rate
         Rate of choosing the target, over all locations (``p[target]``).
     agree_egocentric : Rate
@@ -240,7 +240,7 @@ class StageSummary:
 
 
 def summarise_choices(
-    chosen: Any, target: int, egocentric: Any, occluded: Any
+    chosen: Any, target: int, egocentric: Any, occluded: Any, *, n_cups: int = 3
 ) -> StageSummary:
     """Rates of choosing each cup and of agreeing with each prediction.
 
@@ -255,6 +255,8 @@ def summarise_choices(
     occluded : array_like of bool, shape (n_locations,)
         Whether one cup hides another at each location; those locations are
         left out of the agreement rates (there the choice is a near tie).
+    n_cups : int
+        Number of cups ``m`` (>= 2): ``p`` has one rate per cup.
 
     Returns
     -------
@@ -288,7 +290,7 @@ def summarise_choices(
         raise ValueError(
             f"occluded must be a bool array of shape ({n},), got {occ.dtype} {occ.shape}"
         )
-    m = 3
+    m = check_int("n_cups", n_cups, minimum=2)
     if c.min() < 0 or c.max() >= m or not 0 <= t < m:
         raise ValueError(f"cup indices must lie in [0, {m}), got chosen in [{c.min()}, {c.max()}], "
                          f"target {t}")

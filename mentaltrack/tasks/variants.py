@@ -141,7 +141,8 @@ def variant_grid(
                 {"locomotion": loco, "vision_during_move": vision, "stages": (3,)},
             ))
     target = base.scene.target
-    for name, lm in (("none", None), ("target", target), ("other", (target + 1) % 3)):
+    other = (target + 1) % base.scene.n_cups
+    for name, lm in (("none", None), ("target", target), ("other", other)):
         out.append(Variant("landmark", name, {"landmark": lm}))
     return tuple(out)
 
@@ -347,20 +348,23 @@ def run_variants(
 
     pairs = list(zip(grid, configs, strict=True))
     for v, cfg in tqdm(pairs, desc="mentaltrack variants", unit="variant", disable=not progress):
-        res = run_experiment(cfg, out, specs=specs, n_jobs=n_jobs, backend=backend,
+        mine = None if specs is None else {n: sp for n, sp in specs.items() if n in cfg.trackers}
+        res = run_experiment(cfg, out, specs=mine, n_jobs=n_jobs, backend=backend,
                              progress=progress)
         results.append(res)
         rows += _rows(v, res)
     return VariantsResult(base, grid, tuple(rows), tuple(results), time.perf_counter() - t0)
 
 
-def figure_variants(result: VariantsResult) -> Any:
+def figure_variants(result: VariantsResult, *, fig: Any = None) -> Any:
     """The sweep in one figure: one panel per family present.
 
     Parameters
     ----------
     result : VariantsResult
         What :func:`run_variants` returned.
+    fig : matplotlib.figure.Figure or matplotlib.figure.SubFigure, optional
+        Where to draw the panels (default: a new figure).
 
     Returns
     -------
@@ -371,12 +375,10 @@ def figure_variants(result: VariantsResult) -> Any:
     """
     if not isinstance(result, VariantsResult):
         raise TypeError(f"result must be a VariantsResult, got {type(result).__name__}")
-    from matplotlib.figure import Figure
-
-    from mentaltrack.tasks.figures import _TRACKER_COLOURS
+    from mentaltrack.tasks.figures import TRACKER_COLOURS, TRACKER_HATCHES, _target_figure
 
     fams = [f for f in FAMILIES if any(r.family == f for r in result.rows)]
-    fig = Figure(figsize=(4.6 * len(fams) + 0.6, 5.0), dpi=110, layout="constrained")
+    root, fig = _target_figure(fig, 4.6 * len(fams) + 0.6, 5.0)
     axes = np.atleast_1d(fig.subplots(1, len(fams), sharey=True))
     ego = result.base.scene.egocentric_rate
     for ax, fam in zip(axes, fams, strict=False):
@@ -414,7 +416,8 @@ def figure_variants(result: VariantsResult) -> Any:
                     steps.append(None)
             xs = x + (i - (len(series) - 1) / 2) * width
             bars = ax.bar(xs, mean, width, yerr=[lo, hi], capsize=3, edgecolor="black",
-                          linewidth=0.6, color=_TRACKER_COLOURS[i % len(_TRACKER_COLOURS)],
+                          linewidth=0.6, color=TRACKER_COLOURS[i % len(TRACKER_COLOURS)],
+                          hatch=TRACKER_HATCHES[i % len(TRACKER_HATCHES)],
                           label=f"landmark: {s}" if fam == "landmark" else s,
                           error_kw={"elinewidth": 0.8, "ecolor": "#555555"})
             if fam == "curriculum":
@@ -423,9 +426,11 @@ def figure_variants(result: VariantsResult) -> Any:
                         ax.annotate(f"{st:,.0f} steps", (b.get_x() + b.get_width() / 2, 0.02),
                                     ha="center", va="bottom", fontsize=7, rotation=90,
                                     color="white")
-        ax.axhline(ego, color="#7570b3", linestyle="--", linewidth=1.1,
-                   label=f"egocentric rule ({ego:.0%})")
-        ax.axhline(1 / 3, color="grey", linestyle=":", linewidth=1.1, label="chance")
+        ax.axhline(ego, color="#555555", linestyle="--", linewidth=1.1,
+                   label=f"egocentric rule correct, over all {result.base.scene.n_locations} "
+                   f"locations ({ego:.0%})")
+        ax.axhline(1 / result.base.scene.n_cups, color="grey", linestyle=":", linewidth=1.1,
+                   label="chance")
         ax.set_xticks(x, labels, fontsize=8)
         ax.set_ylim(0, 1.08)
         ax.grid(axis="y", alpha=0.3)
@@ -438,7 +443,7 @@ def figure_variants(result: VariantsResult) -> Any:
     axes[0].set_ylabel("correct (target chosen)")
     fig.suptitle(f"Variants beyond the paper ({result.base.runs} runs, 95% intervals)",
                  fontsize=11)
-    return fig
+    return root
 
 
 def write_variants(result: VariantsResult, out: str | os.PathLike) -> dict:

@@ -19,7 +19,13 @@ from mentaltrack.trackers.compare import (
 from mentaltrack.trackers.ekf import EKFState, EKFTracker
 from mentaltrack.trackers.learned import LearnedTracker
 from mentaltrack.trackers.mpc import MPCTracker, MPCTrackerState, match_cups, resect_state
-from mentaltrack.trackers.servo import ServoState, ServoTracker, integrate_joints, max_gaze_rate
+from mentaltrack.trackers.servo import (
+    ServoState,
+    ServoTracker,
+    check_efference_limits,
+    integrate_joints,
+    max_gaze_rate,
+)
 
 __all__ = [
     "MentalTracker",
@@ -35,6 +41,7 @@ __all__ = [
     "ServoState",
     "integrate_joints",
     "max_gaze_rate",
+    "check_efference_limits",
     "ForwardComparison",
     "InverseComparison",
     "compare_forward",

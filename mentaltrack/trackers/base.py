@@ -76,6 +76,16 @@ class MentalTracker(Protocol):
         efference copies exist).
     name : str
         Short name used in results (``"learned"``, ``"ekf"``, ``"mpc"``, ...).
+
+    Notes
+    -----
+    Optionally, a tracker says which time step it was built for with a
+    ``dt`` attribute, s (the library's trackers do, directly or through their
+    ``params``); the test trip refuses one built for another step than the
+    robot's. What moves the robot is only ``joint_rates``: the test trip
+    checks every :class:`TrackerStep` (their sum is ``gaze_rate``, no turret
+    rate without body rotation, a belief of shape (m,) in rad within
+    [-pi, pi]; :func:`mentaltrack.tasks.protocol.check_tracker_step`).
     """
 
     abilities: Abilities

@@ -30,7 +30,7 @@ from mentaltrack.dynamics._validation import check_array, check_int, frozen_arra
 from mentaltrack.learners import LearnedPair
 from mentaltrack.sensors import LabelledObservation, check_observation
 from mentaltrack.trackers.base import TrackerStep
-from mentaltrack.trackers.servo import max_gaze_rate
+from mentaltrack.trackers.servo import check_efference_limits, max_gaze_rate
 
 __all__ = ["LearnedTracker", "LearnedTrackerState"]
 
@@ -119,6 +119,11 @@ class LearnedTracker:
         """Number of cups ``m``."""
         return self.pair.n_cups
 
+    @property
+    def dt(self) -> float:
+        """The time step the tracker's rate limits are for, s (``params.dt``)."""
+        return self.params.dt
+
     def _order(self, target: int) -> np.ndarray:
         m = self.n_cups
         return (np.arange(m) - self.pair.target + target) % m
@@ -164,9 +169,10 @@ class LearnedTracker:
         state : LearnedTrackerState
             From :meth:`reset` or the previous step.
         efference_copy : numpy.ndarray of shape (2,), or None
-            Locomotion ``(v, omega)`` about to be executed, m/s and rad/s;
-            ``None`` when moved passively. Given to the networks only if the
-            abilities say the locomotion is self-produced.
+            Locomotion ``(v, omega)`` about to be executed, m/s and rad/s,
+            within ``params.v_max`` and ``params.omega_max``; ``None`` when
+            moved passively. Given to the networks only if the abilities say
+            the locomotion is self-produced.
         observation : LabelledObservation or None
             The current labelled frame, shape (m,), or ``None`` without vision.
 
@@ -179,7 +185,8 @@ class LearnedTracker:
             and ``"n_visible"``.
         """
         if not isinstance(state, LearnedTrackerState):
-            raise TypeError(f"state must be a LearnedTrackerState, got {type(state).__name__}")
+            raise TypeError(f"state must be a LearnedTrackerState (call reset() first), got "
+                            f"{type(state).__name__}")
         m = self.n_cups
         if state.belief.shape != (m,):
             raise ValueError(f"state must hold {m} cups, got belief of shape "
@@ -188,6 +195,7 @@ class LearnedTracker:
             u_m = np.zeros(2)
         else:
             ec = check_array("efference_copy", efference_copy, last=(2,), ndim=1)
+            check_efference_limits(ec, self.params)
             u_m = self.abilities.efference_copy(ec)
         y = state.belief
         n_visible = 0

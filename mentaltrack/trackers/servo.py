@@ -48,7 +48,13 @@ from mentaltrack.dynamics._validation import (
 from mentaltrack.sensors import LabelledObservation
 from mentaltrack.trackers.base import TrackerStep
 
-__all__ = ["ServoTracker", "ServoState", "max_gaze_rate", "integrate_joints"]
+__all__ = [
+    "ServoTracker",
+    "ServoState",
+    "max_gaze_rate",
+    "integrate_joints",
+    "check_efference_limits",
+]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -205,6 +211,31 @@ def _check_observation(name: str, observation: Any, m: int) -> LabelledObservati
     return _observation_lists(name, observation, m)[0]
 
 
+def check_efference_limits(efference_copy: Any, params: RobotParams) -> None:
+    """Refuse an efference copy beyond the robot's locomotion limits.
+
+    Parameters
+    ----------
+    efference_copy : array_like, shape (2,)
+        ``(v, omega)``, m/s and rad/s, already checked finite.
+    params : RobotParams
+        Supplies ``v_max`` and ``omega_max``.
+
+    Raises
+    ------
+    ValueError
+        When ``|v| > v_max`` or ``|omega| > omega_max``: the wheels would
+        saturate, so the copy would report a motion that is not made.
+    """
+    v, omega = (float(a) for a in efference_copy)
+    if abs(v) > params.v_max or abs(omega) > params.omega_max:
+        raise ValueError(
+            f"efference_copy must be within the locomotion limits |v| <= v_max="
+            f"{params.v_max:g} m/s and |omega| <= omega_max={params.omega_max:g} rad/s, got "
+            f"({v:.6g}, {omega:.6g})"
+        )
+
+
 def _check_efference_copy(efference_copy: Any) -> np.ndarray | None:
     """``None``, or the efference copy as a finite float array of shape (2,) (else raise)."""
     if efference_copy is None or _clean_list(efference_copy, (2,)) is not None:
@@ -319,6 +350,11 @@ class ServoTracker:
             raise TypeError(f"name must be a str, got {self.name!r}")
 
     @property
+    def dt(self) -> float:
+        """The time step the tracker is built for, s (``params.dt``)."""
+        return self.params.dt
+
+    @property
     def servo(self) -> GazeServo:
         """The wrapped :class:`~mentaltrack.controllers.GazeServo` (rate-limited for the stage)."""
         limit = max_gaze_rate(self.abilities, self.params)
@@ -366,8 +402,9 @@ class ServoTracker:
         state : ServoState
             From :meth:`reset` or the previous step.
         efference_copy : numpy.ndarray of shape (2,), or None
-            Locomotion ``(v, omega)`` about to be executed, m/s and rad/s;
-            ``None`` when moved passively.
+            Locomotion ``(v, omega)`` about to be executed, m/s and rad/s,
+            within ``params.v_max`` and ``params.omega_max``; ``None`` when
+            moved passively.
         observation : LabelledObservation or None
             The current labelled frame, shape (m,), or ``None`` without vision.
 
@@ -379,13 +416,16 @@ class ServoTracker:
             ``"range"`` (shape (m,), m) and ``"n_visible"``.
         """
         if not isinstance(state, ServoState):
-            raise TypeError(f"state must be a ServoState, got {type(state).__name__}")
+            raise TypeError(f"state must be a ServoState (call reset() first), got "
+                            f"{type(state).__name__}")
         m = self.n_cups
         if state.bearing.shape != (m,):
             raise ValueError(
                 f"state must hold {m} cups, got bearing of shape {state.bearing.shape}"
             )
         u_m = _check_efference_copy(efference_copy)
+        if u_m is not None:
+            check_efference_limits(u_m, self.params)
         b, r = state.bearing, state.range
         n_visible = 0
         if observation is not None:
