@@ -1,7 +1,8 @@
 """The ``mentaltrack`` command line.
 
-``mentaltrack reproduce --out DIR [--runs N] [--seed S] [--trackers learned,ekf,mpc] [--quick]``
-runs the paper's three-cups experiment end to end and writes ``DIR/summary.json``,
+``mentaltrack reproduce --out DIR [--runs N] [--seed S] [--trackers learned,ekf,mpc] [--quick]
+[--scene FILE]`` runs the paper's three-cups experiment end to end (or the same
+experiment on the cups of a JSON scene file) and writes ``DIR/summary.json``,
 ``DIR/choices.csv``, ``DIR/figure5.png``, ``DIR/figure6.png``, ``DIR/figure7.png``
 and ``DIR/trackers.png``; finished runs are kept in ``DIR/runs/`` and a rerun
 skips them. ``mentaltrack variants --out DIR`` runs the beyond-the-paper
@@ -82,6 +83,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="with --backend dask: address of a running Dask scheduler "
                        "(default: start a local cluster)")
+        p.add_argument("--scene", default=None, metavar="FILE",
+                       help="a JSON file describing the cups, as Scene.to_dict() writes it: "
+                       '{"cups": [[x, y], ...], "target": 0, ...} (any number >= 2 of cups, '
+                       "m, relative to the centre of the circle of locations); default the "
+                       "paper's three cups")
         p.add_argument("--no-progress", dest="progress", action="store_false",
                        help="hide the progress bars")
 
@@ -147,7 +153,33 @@ def _check_args(args: argparse.Namespace) -> dict:
     if not out:
         raise _UsageError("argument --out: must be a folder, got ''")
     _check_writable(out)
-    return {"trackers": tuple(names)}
+    checked = {"trackers": tuple(names), "scene": _read_scene(args.scene)}
+    try:  # the whole configuration, before any work
+        checked["config"] = _config(args, checked)
+    except (TypeError, ValueError) as exc:
+        raise _UsageError(f"bad configuration: {exc}") from None
+    return checked
+
+
+def _read_scene(path: str | None) -> object:
+    """The :class:`~mentaltrack.tasks.Scene` of a JSON file, or None for the default."""
+    if path is None:
+        return None
+    import json
+
+    from mentaltrack.tasks.scene import Scene
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except OSError as exc:
+        raise _UsageError(f"argument --scene: cannot read {path!r}: {exc.strerror}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _UsageError(f"argument --scene: {path!r} is not JSON: {exc}") from None
+    try:
+        return Scene.from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise _UsageError(f"argument --scene: {path!r}: {exc}") from None
 
 
 def _check_writable(out: str) -> None:
@@ -160,10 +192,12 @@ def _check_writable(out: str) -> None:
         raise _UsageError(f"argument --out: {exc}") from None
 
 
-def _config(args: argparse.Namespace, trackers: tuple) -> object:
+def _config(args: argparse.Namespace, checked: dict) -> object:
     from mentaltrack.tasks.config import ExperimentConfig
 
-    changes: dict = {"seed": args.seed, "trackers": trackers}
+    changes: dict = {"seed": args.seed, "trackers": checked["trackers"]}
+    if checked["scene"] is not None:
+        changes["scene"] = checked["scene"]
     if args.runs is not None:
         changes["runs"] = args.runs
     return ExperimentConfig.quick(**changes) if args.quick else ExperimentConfig(**changes)
@@ -209,7 +243,7 @@ def _report(result: object, out: str) -> str:
 
 
 def _run(args: argparse.Namespace, checked: dict) -> int:
-    config = _config(args, checked["trackers"])
+    config = checked["config"]
     if args.jobs is None and args.quick and args.backend is None:
         args.jobs = 1
     with _backend_context(args):

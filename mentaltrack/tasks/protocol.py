@@ -149,7 +149,7 @@ def _step_problem(out: Any, m: int, turret_free: bool) -> tuple[type, str] | Non
         return ValueError, (f"belief must have shape ({m},) (one bearing per cup), got shape "
                             f"{b.shape}")
     values = b.tolist()
-    if not (-_PI <= min(values) and max(values) <= _PI):  # NaN fails both
+    if not (math.isfinite(sum(values)) and -_PI <= min(values) and max(values) <= _PI):
         if not np.isfinite(b).all():
             return ValueError, f"belief must be finite, got {values}"
         hint = (" (degrees by mistake? wrap(radians(b)))"
