@@ -8,7 +8,7 @@ camera can recognise -- see :func:`choose`.
 
 Each choice is compared with two predictions taken from the scene's geometry:
 the **egocentric** one (the cup at the same place in view as the target was at
-location 0, :attr:`ThreeCupsScene.egocentric_prediction`) and the
+location 0, :attr:`Scene.egocentric_prediction`) and the
 **allocentric** one (the target). :func:`summarise_choices` turns the choices of
 many runs into the rates of figure 5 with 95% intervals over runs.
 """
