@@ -134,7 +134,7 @@ def check_array(
 
 
 def _degrees_hint(value: float) -> str:
-    """``"; in degrees? math.radians(v) = r rad"`` for a value that reads as degrees, else ``""``."""
+    """The hint ``" (degrees by mistake? math.radians(v) = r rad)"``, or ``""`` beyond 720."""
     if abs(value) > 720.0:
         return ""
     return f" (degrees by mistake? math.radians({value:g}) = {math.radians(value):.6g} rad)"

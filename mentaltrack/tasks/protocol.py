@@ -294,7 +294,7 @@ def mental_tracking_trip(
     odometry = odometry or Odometry()
     name = str(tracker.name)
     built_for = tracker_dt(tracker)
-    if built_for is not None and built_for != model.dt:
+    if built_for is not None and not math.isclose(built_for, model.dt, rel_tol=1e-9):
         raise ValueError(
             f"tracker {name!r} was built for dt={built_for:g} s, but the trip steps the robot "
             f"with dt={model.dt:g} s (params.dt): build it with the trip's RobotParams"

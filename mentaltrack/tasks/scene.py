@@ -236,7 +236,7 @@ class Scene:
 
     @property
     def facing(self) -> np.ndarray:
-        """World direction of the gaze at rest at each location (towards the centre), shape (n,), rad."""
+        """World direction of the gaze at rest at each location (to the centre), shape (n,), rad."""
         return wrap_angle(self.location_angles + math.pi)
 
     def view_angles(self, points: Any = None, facing: Any = None) -> np.ndarray:
