@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default 0)")
         p.add_argument("--trackers", default=_DEFAULT_TRACKERS, metavar="NAMES",
                        help=f"comma-separated trackers (default {_DEFAULT_TRACKERS}; "
-                       "also: servo)")
+                       "also: servo, ukf)")
         p.add_argument("--quick", action="store_true",
                        help="the CI smoke run: 2 runs, short trips, small training budget")
         p.add_argument("--jobs", type=int, default=None, metavar="N",

@@ -160,3 +160,17 @@ def test_extra_tracker_names_are_accepted():
     assert "servo" in EXTRA_TRACKER_NAMES
     args = cli.build_parser().parse_args(["reproduce", "--out", "x", "--trackers", "servo"])
     assert cli._check_args(args)["trackers"] == ("servo",)
+
+
+def test_reproduce_runs_the_ukf_by_name(tmp_path, capsys):
+    out = tmp_path / "ukf"
+    argv = ["reproduce", "--out", str(out), "--trackers", "ukf", "--quick", "--jobs", "1",
+            "--no-progress"]
+    assert "ukf" in EXTRA_TRACKER_NAMES
+    assert cli.main(argv) == 0
+    assert "ukf" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    stages = summary["trackers"]["ukf"]
+    # dead reckoning with the efference copy: allocentric in stage 3, egocentric before
+    assert stages["stage3"]["correct"] > summary["egocentric_rate_geometry"] + 0.4
+    assert stages["stage1"]["agree_egocentric"] == 1.0

@@ -21,6 +21,7 @@ import math
 import pickle
 import subprocess
 import sys
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -39,7 +40,6 @@ from mentaltrack.dynamics import (
     RobotModel,
     RobotParams,
     point_in_next_frame,
-    point_jacobians,
     stage,
 )
 from mentaltrack.sensors import Camera, LabelledObservation, Odometry
@@ -52,13 +52,6 @@ from mentaltrack.trackers import (
     integrate_joints,
     max_gaze_rate,
 )
-from mentaltrack.trackers.ekf import (
-    _cup_kernels,
-    _h_jacobian,
-    _hx,
-    _relative_motion,
-    _wrapped_residual,
-)
 
 M = 3
 
@@ -67,77 +60,8 @@ def wrap(a):
     return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
 
 
-# ======================================================= the model pieces
+# ======================================================= filterpy's boundary
 finite = dict(allow_nan=False, allow_infinity=False)
-
-
-@given(
-    q=st.integers(1, 5).flatmap(  # m cups: the per-cup code is generated for each m
-        lambda m: st.lists(st.floats(-3.0, 3.0, **finite), min_size=2 * m, max_size=2 * m)
-    ),
-    v=st.floats(-0.5, 0.5, **finite),
-    omega=st.one_of(st.floats(-1.0, 1.0, **finite), st.floats(-1e-6, 1e-6, **finite)),
-    dt=st.floats(0.01, 0.5, **finite),
-    scale=st.tuples(st.floats(0.1, 2.0, **finite), st.floats(0.1, 2.0, **finite)),
-)
-def test_relative_motion_kernel_equals_point_in_next_frame_and_jacobians(q, v, omega, dt, scale):
-    c, s, ox, oy, G, moved = _relative_motion(q, v, omega, dt, scale)
-    m = len(q) // 2
-    pts = np.array(q).reshape(m, 2)
-    rot = np.array([[c, s], [-s, c]])
-    want = point_in_next_frame(pts, [v, omega], dt)
-    np.testing.assert_allclose(pts @ rot.T + [ox, oy], want, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.array(moved).reshape(m, 2), want, rtol=0, atol=1e-12)
-    Fq, Fm = point_jacobians(pts, [v, omega], dt)
-    for j in range(m):
-        np.testing.assert_allclose(Fq[j], rot, rtol=0, atol=1e-14)
-    got = np.array(G).reshape(m, 2, 2) / np.array(scale)
-    np.testing.assert_allclose(got, Fm, rtol=1e-12, atol=1e-13)
-
-
-@pytest.mark.parametrize("m", [1, 2, 3, 6])
-def test_cup_kernels_belief_is_the_wrapped_bearing(m):
-    rng = np.random.default_rng(m)
-    q = rng.uniform(-3.0, 3.0, 2 * m)
-    q[:2] = [-1.0, 0.0]  # atan2 = pi: the wrap boundary
-    gaze = rng.uniform(-7.0, 7.0)
-    got = _cup_kernels(m).belief(q.tolist(), gaze)
-    np.testing.assert_allclose(got, wrap(gaze - np.arctan2(q[1::2], q[0::2])), rtol=0, atol=1e-15)
-    assert all(-math.pi <= b < math.pi for b in got)
-    with pytest.raises(ValueError, match="m"):
-        _cup_kernels(0)
-
-
-@pytest.mark.parametrize("idx", [(0,), (1,), (2,), (0, 1), (0, 2), (1, 2), (0, 1, 2)])
-def test_measurement_jacobian_equals_finite_differences(idx):
-    rng = np.random.default_rng(len(idx) * 10 + idx[0])
-    ang = rng.uniform(-1.0, 1.0, M)
-    r = rng.uniform(0.6, 2.5, M)
-    s = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=-1).reshape(-1, 1)
-    gb = 0.3
-    H = _h_jacobian(s, idx)
-    assert H.shape == (2 * len(idx), 2 * M)
-    h = 1e-6
-    fd = np.empty_like(H)
-    for i in range(2 * M):
-        e = np.zeros((2 * M, 1))
-        e[i] = h
-        fd[:, i] = ((_hx(s + e, gb, idx) - _hx(s - e, gb, idx)) / (2 * h)).ravel()
-    np.testing.assert_allclose(H, fd, rtol=1e-7, atol=1e-8)
-    # and the measurement itself, by hand
-    q = s.reshape(-1, 2)[list(idx)]
-    want = np.r_[wrap(gb - np.arctan2(q[:, 1], q[:, 0])), np.hypot(q[:, 0], q[:, 1])]
-    np.testing.assert_allclose(_hx(s, gb, idx).ravel(), want, rtol=0, atol=1e-15)
-
-
-def test_residual_wraps_bearings_only_and_checks_shapes():
-    # (bearing_0, bearing_1, range_0, range_1): only the first half is wrapped
-    z = np.array([[math.pi - 0.01], [0.2 + 4 * math.pi], [5.0], [3.0]])
-    hx = np.array([[-math.pi + 0.01], [0.1], [1.0], [2.5]])
-    y = _wrapped_residual(z, hx)
-    np.testing.assert_allclose(y.ravel(), [-0.02, 0.1, 4.0, 0.5], atol=1e-12)
-    with pytest.raises(ValueError, match="z must have the shape"):
-        _wrapped_residual(z.ravel(), hx)
 
 
 def test_filterpy_broadcasts_a_1d_measurement_which_the_tracker_never_passes():
@@ -177,31 +101,67 @@ def _casadi_models(dt: float):
     return motion, measure
 
 
+def _measure(tracker: EKFTracker, x: np.ndarray, gb: float, idx: np.ndarray):
+    """h(x) (bearings, then ranges of the cups ``idx``) and its Jacobian, from CasADi."""
+    _, measure = _casadi_models(tracker.params.dt)
+    k, n = idx.size, x.size
+    h = np.zeros(2 * k)
+    H = np.zeros((2 * k, n))
+    for a, j in enumerate(idx):
+        val, jac = measure(x[2 * j : 2 * j + 2], gb)
+        val, jac = np.array(val).ravel(), np.array(jac)
+        h[a], h[k + a] = wrap(val[0]), val[1]
+        H[a, 2 * j : 2 * j + 2] = jac[0]
+        H[k + a, 2 * j : 2 * j + 2] = jac[1]
+    return h, H
+
+
+def _move(tracker: EKFTracker, x: np.ndarray, ec):
+    """The cups after the arc motion ``ec``, and the Jacobians F (state) and G (command)."""
+    motion, _ = _casadi_models(tracker.params.dt)
+    n = x.size
+    F, G, x_next = np.zeros((n, n)), np.zeros((n, 2)), np.zeros(n)
+    for j in range(n // 2):
+        qn, jq, ju = (np.array(a) for a in motion(x[2 * j : 2 * j + 2], ec))
+        x_next[2 * j : 2 * j + 2] = qn.ravel()
+        F[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = jq
+        G[2 * j : 2 * j + 2] = ju
+    return x_next, F, G
+
+
+def _measurement_noise(tracker: EKFTracker, k: int) -> np.ndarray:
+    return np.diag(np.r_[np.full(k, tracker.bearing_noise**2), np.full(k, tracker.range_noise**2)])
+
+
+def _reference_gaze(tracker: EKFTracker, state: EKFState, x: np.ndarray):
+    """Gaze at the predicted target within the stage's rate limits; joints; belief."""
+    ab, p = tracker.abilities, tracker.params
+    share = ab.body_share if ab.body_rotation else 0.0
+    limits = [p.pan_rate_max / (1 - share)] + ([p.turret_rate_max / share] if share else [])
+    t = state.target
+    err = wrap(math.atan2(x[2 * t + 1], x[2 * t]) - state.joints.sum())
+    u_v = float(np.clip(tracker.gain * err / p.dt, -min(limits), min(limits)))
+    rates = ab.joint_rates(u_v)
+    robot = np.zeros(6)
+    robot[[TURRET, PAN]] = state.joints
+    joints = RobotModel(p).f(robot, np.r_[0.0, 0.0, rates, 0.0])[[TURRET, PAN]]
+    belief = wrap(joints.sum() - np.arctan2(x[1::2], x[0::2]))
+    return joints, u_v, rates, belief
+
+
 def reference_step(tracker: EKFTracker, state: EKFState, ec, obs):
     """The EKF equations of the tracker's docstring, written directly in NumPy."""
-    dt = tracker.params.dt
-    motion, measure = _casadi_models(dt)
-    m = tracker.n_cups
-    n = 2 * m
+    n = 2 * tracker.n_cups
     x = np.array(state.mean, dtype=float)
     P = np.array(state.covariance, dtype=float)
-    turret, pan = state.joints
-    gb = turret + pan
+    gb = state.joints.sum()
     if obs is not None and np.any(obs.visible):
         idx = np.flatnonzero(obs.visible)
         k = idx.size
-        h = np.zeros(2 * k)
-        H = np.zeros((2 * k, n))
-        for a, j in enumerate(idx):
-            val, jac = measure(x[2 * j : 2 * j + 2], gb)
-            val, jac = np.array(val).ravel(), np.array(jac)
-            h[a], h[k + a] = val
-            H[a, 2 * j : 2 * j + 2] = jac[0]
-            H[k + a, 2 * j : 2 * j + 2] = jac[1]
-        z = np.r_[obs.bearing[idx], obs.range[idx]]
-        y = z - h
+        h, H = _measure(tracker, x, gb, idx)
+        y = np.r_[obs.bearing[idx], obs.range[idx]] - h
         y[:k] = wrap(y[:k])
-        R = np.diag(np.r_[np.full(k, tracker.bearing_noise**2), np.full(k, tracker.range_noise**2)])
+        R = _measurement_noise(tracker, k)
         S = H @ P @ H.T + R
         K = np.linalg.solve(S, H @ P).T  # P H^T S^-1 (S, P symmetric)
         x = x + K @ y
@@ -210,30 +170,59 @@ def reference_step(tracker: EKFTracker, state: EKFState, ec, obs):
     if ec is None:
         P = P + (tracker.passive_process_std**2 + tracker.process_floor) * np.eye(n)
     else:
-        F = np.zeros((n, n))
-        G = np.zeros((n, 2))
-        x_next = np.zeros(n)
-        for j in range(m):
-            qn, jq, ju = (np.array(a) for a in motion(x[2 * j : 2 * j + 2], ec))
-            x_next[2 * j : 2 * j + 2] = qn.ravel()
-            F[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = jq
-            G[2 * j : 2 * j + 2] = ju
-        x = x_next
+        x, F, G = _move(tracker, x, ec)
         P = F @ P @ F.T + G @ tracker.odometry.covariance @ G.T + tracker.process_floor * np.eye(n)
     P = 0.5 * (P + P.T)
-    # gaze at the predicted target, within the stage's rate limits
-    ab, p = tracker.abilities, tracker.params
-    share = ab.body_share if ab.body_rotation else 0.0
-    limits = [p.pan_rate_max / (1 - share)] + ([p.turret_rate_max / share] if share else [])
-    t = state.target
-    err = wrap(math.atan2(x[2 * t + 1], x[2 * t]) - gb)
-    u_v = float(np.clip(tracker.gain * err / dt, -min(limits), min(limits)))
-    rates = ab.joint_rates(u_v)
-    robot = np.zeros(6)
-    robot[[TURRET, PAN]] = state.joints
-    joints = RobotModel(p).f(robot, np.r_[0.0, 0.0, rates, 0.0])[[TURRET, PAN]]
-    belief = wrap(joints.sum() - np.arctan2(x[1::2], x[0::2]))
-    return x, P, joints, u_v, rates, belief
+    return (x, P, *_reference_gaze(tracker, state, x))
+
+
+def _merwe(tracker: EKFTracker, x: np.ndarray, P: np.ndarray):
+    """Van der Merwe's scaled sigma points of (x, P) and their weights, written out."""
+    n = x.size
+    alpha, beta, kappa = tracker.sigma_points
+    lam = alpha**2 * (n + kappa) - n
+    L = np.linalg.cholesky((n + lam) * P)  # columns: the spread directions
+    sigmas = np.vstack([x, x + L.T, x - L.T])
+    Wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    Wc = Wm.copy()
+    Wm[0] = lam / (n + lam)
+    Wc[0] = Wm[0] + 1.0 - alpha**2 + beta
+    return sigmas, Wm, Wc
+
+
+def reference_ukf_step(tracker: EKFTracker, state: EKFState, ec, obs):
+    """The unscented filter of the tracker's docstring, written directly in NumPy."""
+    n = 2 * tracker.n_cups
+    x = np.array(state.mean, dtype=float)
+    P = np.array(state.covariance, dtype=float)
+    gb = state.joints.sum()
+    if obs is not None and np.any(obs.visible):
+        idx = np.flatnonzero(obs.visible)
+        k = idx.size
+        sigmas, Wm, Wc = _merwe(tracker, x, P)
+        Z = np.array([_measure(tracker, s, gb, idx)[0] for s in sigmas])
+        zp = np.r_[np.arctan2(Wm @ np.sin(Z[:, :k]), Wm @ np.cos(Z[:, :k])), Wm @ Z[:, k:]]
+        dz = Z - zp
+        dz[:, :k] = wrap(dz[:, :k])
+        S = (Wc[:, None] * dz).T @ dz + _measurement_noise(tracker, k)
+        Pxz = (Wc[:, None] * (sigmas - x)).T @ dz
+        K = Pxz @ np.linalg.inv(S)
+        y = np.r_[obs.bearing[idx], obs.range[idx]] - zp
+        y[:k] = wrap(y[:k])
+        x = x + K @ y
+        P = P - K @ S @ K.T
+    if ec is None:
+        P = P + (tracker.passive_process_std**2 + tracker.process_floor) * np.eye(n)
+    else:
+        _, _, G = _move(tracker, x, ec)
+        sigmas, Wm, Wc = _merwe(tracker, x, P)
+        moved = np.array([_move(tracker, s, ec)[0] for s in sigmas])
+        x = Wm @ moved
+        d = moved - x
+        P = (Wc[:, None] * d).T @ d + G @ tracker.odometry.covariance @ G.T
+        P = P + tracker.process_floor * np.eye(n)
+    P = 0.5 * (P + P.T)
+    return (x, P, *_reference_gaze(tracker, state, x))
 
 
 def _random_case(seed: int, m: int = M):
@@ -308,6 +297,66 @@ def test_step_equals_direct_numpy_ekf_for_other_numbers_of_cups(m, seed):
     np.testing.assert_allclose(out.state.joints, joints, rtol=0, atol=1e-12)
     np.testing.assert_allclose(out.belief, belief, rtol=0, atol=1e-10)
     assert out.state.validate() is out.state
+
+
+@pytest.mark.parametrize("seed", range(36))
+def test_ukf_step_equals_direct_numpy_unscented_filter(seed):
+    tracker, state, ec, obs = _random_case(seed)
+    tracker = replace(tracker, filter="ukf", name=None)
+    assert tracker.name == "ukf"
+    out = tracker.step(state, ec, obs)
+    x, P, joints, u_v, rates, belief = reference_ukf_step(tracker, state, ec, obs)
+    assert out.ok
+    np.testing.assert_allclose(out.state.mean, x, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(out.state.covariance, P, rtol=0, atol=1e-9 * np.abs(P).max())
+    np.testing.assert_allclose(out.state.joints, joints, rtol=0, atol=1e-12)
+    assert out.gaze_rate == pytest.approx(u_v, abs=1e-9)
+    np.testing.assert_allclose(out.belief, belief, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [2, 6, 9, 14])  # motion without a frame: the filters agree
+def test_ukf_prediction_equals_the_ekf_one_as_the_motion_is_affine(seed):
+    tracker, state, ec, _ = _random_case(seed)
+    assert ec is not None
+    a = tracker.step(state, ec, None)
+    b = replace(tracker, filter="ukf").step(state, ec, None)
+    np.testing.assert_allclose(b.state.mean, a.state.mean, rtol=0, atol=1e-12)
+    scale = np.abs(a.state.covariance).max()
+    np.testing.assert_allclose(b.state.covariance, a.state.covariance, rtol=0, atol=1e-10 * scale)
+
+
+def test_ukf_and_ekf_updates_agree_when_the_covariance_is_small():
+    """With little uncertainty the measurement is nearly linear over the sigma points."""
+    tracker, state, ec, obs = _random_case(10)
+    small = EKFState(state.mean, 1e-8 * np.eye(6), state.joints, state.target)
+    a = tracker.step(small, ec, obs)
+    b = replace(tracker, filter="ukf").step(small, ec, obs)
+    np.testing.assert_allclose(b.state.mean, a.state.mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.state.covariance, a.state.covariance, rtol=1e-4, atol=1e-14)
+
+
+# ================================================= efference copies out of range
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_an_efference_copy_beyond_the_rate_limits_is_refused(name):
+    """Issue 12: ``step(state, [1e200, 0], None)`` returned an infinite covariance, ok=True."""
+    tracker = EKFTracker(stage(3), filter=name)
+    obs = LabelledObservation(np.array([-0.2, 0.0, 0.2]), np.ones(3), np.zeros(3), np.ones(3, bool))
+    state = tracker.reset(obs, np.zeros(2), 0)
+    p = tracker.params
+    for bad in ([1e200, 0.0], [0.0, -1e200], [p.v_max * (1 + 1e-12), 0.0],
+                [0.0, p.omega_max * (1 + 1e-12)]):
+        with pytest.raises(ValueError, match=r"efference_copy must lie within the rate limits"):
+            tracker.step(state, bad, None)
+    at_limits = tracker.step(state, [-p.v_max, p.omega_max], None)  # the limits themselves run
+    assert at_limits.ok and np.isfinite(at_limits.state.covariance).all()
+
+
+def test_a_state_whose_prediction_overflows_is_refused():
+    tracker = EKFTracker(stage(3))
+    huge = EKFState(np.full(6, 1.7e308), np.eye(6), np.zeros(2), 0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        with pytest.raises(ValueError, match="state: its prediction is not finite"):
+            tracker.step(huge, np.array([0.0, 1.0]), None)
 
 
 def test_bearing_may_be_given_modulo_two_pi():
@@ -405,7 +454,9 @@ def _true_positions(x, cups) -> np.ndarray:
     return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=-1).ravel()
 
 
-def _monte_carlo_nees(n_runs: int, steps: int, noise_scale: float = 1.0) -> np.ndarray:
+def _monte_carlo_nees(
+    n_runs: int, steps: int, noise_scale: float = 1.0, filter_name: str = "ekf"
+) -> np.ndarray:
     """NEES of every run at every step: noisy odometry (self-produced), camera 10 on / 10 off.
 
     The filter's R is the camera's noise times ``noise_scale`` (1: consistent).
@@ -420,6 +471,7 @@ def _monte_carlo_nees(n_runs: int, steps: int, noise_scale: float = 1.0) -> np.n
         stage(3), params=model.params, odometry=odometry,
         bearing_noise=camera.bearing_noise * noise_scale,
         range_noise=camera.range_noise * noise_scale,
+        filter=filter_name,
     )
     locomotion = scene.circle_locomotion(12, model.dt)[:steps]
     nees = np.empty((n_runs, steps + 1))
@@ -461,6 +513,14 @@ def test_nees_is_inside_the_chi_square_band_over_100_runs():
     assert ((anees > blo) & (anees < bhi)).all(), (anees.min(), anees.max(), blo, bhi)
 
 
+def test_ukf_nees_is_inside_the_chi_square_band():
+    n_runs, steps = 20, 100
+    anees = _monte_carlo_nees(n_runs, steps, filter_name="ukf").mean(axis=0)
+    lo, hi = stats.chi2.ppf([0.025, 0.975], 2 * M * n_runs) / n_runs
+    assert lo < anees.mean() < hi, (lo, anees.mean(), hi)
+    assert ((anees > lo) & (anees < hi)).mean() >= 0.8
+
+
 @pytest.mark.parametrize("noise_scale, side", [(0.5, "above"), (2.0, "below")])
 def test_nees_rejects_a_filter_with_the_wrong_measurement_noise(noise_scale, side):
     n_runs = 30
@@ -470,7 +530,11 @@ def test_nees_rejects_a_filter_with_the_wrong_measurement_noise(noise_scale, sid
 
 
 # ========================================================== three-cups trips
-CLASSICAL = {"ekf": EKFTracker, "servo": ServoTracker}
+CLASSICAL = {
+    "ekf": EKFTracker,
+    "ukf": functools.partial(EKFTracker, filter="ukf"),
+    "servo": ServoTracker,
+}
 
 
 @pytest.mark.parametrize("name", sorted(CLASSICAL))
@@ -567,8 +631,8 @@ def test_ekf_rejects_bad_arguments():
 
 
 @pytest.mark.parametrize("seed", [1, 2, 5, 10, 13, 22])
-def test_fast_argument_checks_give_the_full_checks_results(seed):
-    """float64 arrays take the fast path; lists and float32 the full checks: same numbers."""
+def test_lists_and_float32_give_the_numbers_of_float64_arrays(seed):
+    """Inputs are converted exactly: lists of floats and float32 frames give the same numbers."""
     tracker, state, ec, obs = _random_case(seed)
     want = tracker.step(state, ec, obs)
     slow_ec = None if ec is None else ec.tolist()
@@ -607,7 +671,7 @@ def test_bad_efference_copy_raises_whatever_its_dtype(ec, match):
             tracker.step(state, bad, obs)
 
 
-def test_bad_observation_raises_on_the_fast_path_too():
+def test_bad_observation_raises_naming_the_field():
     tracker, state, ec, _ = _random_case(10)
     good = dict(bearing=np.zeros(3), range=np.ones(3), elevation=np.zeros(3),
                 visible=np.ones(3, bool))

@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 #: Further trackers that can be named but are not run by default.
-EXTRA_TRACKER_NAMES: tuple[str, ...] = ("servo",)
+EXTRA_TRACKER_NAMES: tuple[str, ...] = ("servo", "ukf")
 #: Smallest measurement noise given to a filter (a filter needs R > 0), rad or m.
 _NOISE_FLOOR = 1e-6
 
@@ -147,13 +147,15 @@ def tracker_specs() -> dict[str, TrackerSpec]:
     Returns
     -------
     dict of str to TrackerSpec
-        ``learned``, ``ekf``, ``mpc`` and ``servo``.
+        ``learned``, ``ekf``, ``mpc``, ``servo`` and ``ukf`` (the dead-reckoning
+        tracker on filterpy's UnscentedKalmanFilter).
     """
     return {
         "learned": TrackerSpec("learned", _learned_build, _learned_train, _learned_check),
         "ekf": TrackerSpec("ekf", _ekf_build),
         "mpc": TrackerSpec("mpc", _mpc_build),
         "servo": TrackerSpec("servo", _servo_build),
+        "ukf": TrackerSpec("ukf", _ukf_build),
     }
 
 
@@ -225,7 +227,7 @@ def _learned_build(ctx: BuildContext) -> MentalTracker:
                           **ctx.options)
 
 
-def _ekf_build(ctx: BuildContext) -> MentalTracker:
+def _ekf_build(ctx: BuildContext, filter: str = "ekf") -> MentalTracker:
     from mentaltrack.trackers.ekf import EKFTracker
 
     cfg = ctx.config
@@ -234,9 +236,14 @@ def _ekf_build(ctx: BuildContext) -> MentalTracker:
         odometry=ctx.odometry,
         bearing_noise=max(cfg.bearing_noise, _NOISE_FLOOR),
         range_noise=max(cfg.range_noise, _NOISE_FLOOR),
+        filter=filter,
     )
     kwargs.update(ctx.options)
     return EKFTracker(ctx.abilities, **kwargs)
+
+
+def _ukf_build(ctx: BuildContext) -> MentalTracker:
+    return _ekf_build(ctx, filter="ukf")
 
 
 def _mpc_build(ctx: BuildContext) -> MentalTracker:
