@@ -561,15 +561,40 @@ class RobotModel:
         control.NonlinearIOSystem
             Update ``f``, output ``g``, sampling time :attr:`dt`, with named
             states (:data:`STATE_NAMES`), inputs (:data:`INPUT_NAMES`) and outputs
-            (:attr:`output_names`).
+            (:attr:`output_names`). Its ``params`` are the fields of
+            :attr:`params` but ``dt``, with their values.
+
+        Notes
+        -----
+        ``params`` given to python-control (``input_output_response(sys, ...,
+        params={"v_max": 0.2})``, ``interconnect(..., params=...)``) are
+        honoured: the model evaluated is this one with those :class:`RobotParams`
+        fields replaced. Anything else raises ``ValueError`` instead of being
+        ignored: a changed ``dt`` (a discrete-time system's step is fixed:
+        export a model built with that ``dt``) and a name that is not a field.
+        python-control hands every system of an interconnection the
+        parameters of all of them, so the library's other systems
+        (:meth:`mentaltrack.controllers.GazeServo.to_iosystem`,
+        :meth:`mentaltrack.trackers.LearnedTracker.to_iosystem`) take the same
+        names, and a system of another library that declares parameters of its
+        own cannot share an interconnection with these.
         """
         import control
 
+        base = self.params
+        models: dict[RobotParams, RobotModel] = {base: self}
+
+        def model_for(params: dict) -> RobotModel:
+            p = _robot_params_for(params, base, name)
+            if p not in models:
+                models[p] = RobotModel(p, self.landmarks, self.landmark_height)
+            return models[p]
+
         def updfcn(t: float, x: np.ndarray, u: np.ndarray, params: dict) -> np.ndarray:
-            return self.f(np.asarray(x, float), np.asarray(u, float))
+            return model_for(params).f(np.asarray(x, float), np.asarray(u, float))
 
         def outfcn(t: float, x: np.ndarray, u: np.ndarray, params: dict) -> np.ndarray:
-            return self.g(np.asarray(x, float))
+            return model_for(params).g(np.asarray(x, float))
 
         return control.NonlinearIOSystem(
             updfcn,
@@ -579,6 +604,7 @@ class RobotModel:
             states=list(STATE_NAMES),
             dt=self.params.dt,
             name=name,
+            params=_iosystem_params(base),
         )
 
     def simulate(self, x0: Any, inputs: Any) -> "tuple[np.ndarray, np.ndarray]":
@@ -608,6 +634,54 @@ class RobotModel:
             states.append(x)
         xs = np.stack(states)
         return xs, self.g(xs)
+
+
+def _iosystem_params(base: RobotParams) -> dict[str, Any]:
+    """The parameters a python-control system of the library declares: ``base``'s fields but dt."""
+    return {f.name: getattr(base, f.name) for f in fields(base) if f.name != "dt"}
+
+
+def _robot_params_for(params: Any, base: RobotParams, system: str) -> RobotParams:
+    """The robot a python-control call asks for: ``base`` with the ``params`` given replaced.
+
+    Parameters
+    ----------
+    params : dict or None
+        What python-control passes to a system's update and output functions.
+    base : RobotParams
+        The robot the system was built from.
+    system : str
+        The system's name, for the error message.
+
+    Returns
+    -------
+    RobotParams
+        ``base`` itself when nothing changes.
+
+    Raises
+    ------
+    ValueError
+        For a changed ``dt`` or a name that is not a field of :class:`RobotParams`.
+    """
+    if not params:
+        return base
+    declared = _iosystem_params(base)
+    if params == declared:
+        return base
+    unknown = sorted(str(k) for k in params if k not in declared and k != "dt")
+    if unknown:
+        raise ValueError(
+            f"params of system {system!r} must be RobotParams fields {sorted(declared)}, got"
+            f" {unknown} (python-control hands every system of an interconnection the"
+            " parameters of all of them: mentaltrack's systems take only these)"
+        )
+    if "dt" in params and params["dt"] != base.dt:
+        raise ValueError(
+            f"params['dt'] of system {system!r} cannot change the step {base.dt:g} s of a"
+            f" discrete-time system, got {params['dt']!r}: export a model built with that dt"
+        )
+    changes = {k: v for k, v in params.items() if k in declared and v != declared[k]}
+    return base.replace(**changes) if changes else base
 
 
 def _split(a: Any, n: int, name: str) -> list[Any]:

@@ -20,13 +20,14 @@ learnt to track it visually. The networks are a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from mentaltrack.dynamics import Abilities, RobotParams, wrap_angle
 from mentaltrack.dynamics._validation import check_array, check_int, frozen_array
+from mentaltrack.dynamics.model import _iosystem_params, _robot_params_for
 from mentaltrack.learners import LearnedPair
 from mentaltrack.sensors import LabelledObservation, check_observation
 from mentaltrack.trackers.base import TrackerStep
@@ -211,4 +212,70 @@ class LearnedTracker:
             belief=belief,
             ok=True,
             info={"clipped": raw != u_v, "n_visible": n_visible},
+        )
+
+    def to_iosystem(self, target: int | None = None, name: str = "learned") -> Any:
+        """The tracker as a discrete-time python-control ``NonlinearIOSystem``, its belief as state.
+
+        ``control.interconnect`` closes the loop with
+        :meth:`mentaltrack.dynamics.RobotModel.to_iosystem` (the signals
+        ``turret_rate`` and ``pan_rate`` connect by name), and
+        ``input_output_response`` gives the states of
+        :func:`mentaltrack.tasks.mental_tracking_trip` without vision.
+
+        Parameters
+        ----------
+        target : int, optional
+            Slot of the target cup (default ``pair.target``).
+        name : str
+            System name.
+
+        Returns
+        -------
+        control.NonlinearIOSystem
+            States ``belief_0..m-1`` (believed bearings, rad); inputs
+            ``efference_v`` (m/s), ``efference_omega`` (rad/s), used only when
+            the abilities say the locomotion is self-produced (the trip gives
+            no efference copy otherwise); outputs ``turret_rate``, ``pan_rate``
+            (rad/s); sampling time ``params.dt``. Its ``params`` are the
+            robot's (the gaze-rate limit follows them), honoured as in
+            :meth:`RobotModel.to_iosystem`.
+
+        Notes
+        -----
+        One update is :meth:`step` without an observation, from the state
+        :class:`LearnedTrackerState` ``(x, target)``; the output is that step's
+        joint rates.
+        """
+        import control
+
+        t = self.pair.target if target is None else check_int("target", target, minimum=0)
+        m = self.n_cups
+        if t >= m:
+            raise ValueError(f"target must be < the number of cups {m}, got {t}")
+        base = self.params
+        trackers: dict[RobotParams, LearnedTracker] = {base: self}
+
+        def one_step(x: np.ndarray, u: np.ndarray, p: dict) -> TrackerStep:
+            robot = _robot_params_for(p, base, name)
+            if robot not in trackers:
+                trackers[robot] = replace(self, params=robot)
+            ec = np.asarray(u, dtype=float) if self.abilities.self_locomotion else None
+            return trackers[robot].step(LearnedTrackerState(np.asarray(x, float), t), ec, None)
+
+        def updfcn(t_: float, x: np.ndarray, u: np.ndarray, p: dict) -> np.ndarray:
+            return np.array(one_step(x, u, p).belief)
+
+        def outfcn(t_: float, x: np.ndarray, u: np.ndarray, p: dict) -> np.ndarray:
+            return np.array(one_step(x, u, p).joint_rates)
+
+        return control.NonlinearIOSystem(
+            updfcn,
+            outfcn,
+            inputs=["efference_v", "efference_omega"],
+            outputs=["turret_rate", "pan_rate"],
+            states=[f"belief_{j}" for j in range(m)],
+            dt=base.dt,
+            name=name,
+            params=_iosystem_params(base),
         )

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.controllers import GazeServo
-from mentaltrack.dynamics import Abilities, RobotParams, point_in_next_frame, wrap_angle
+from mentaltrack.dynamics import Abilities, RobotParams
 from mentaltrack.dynamics._validation import (
     check_array,
     check_int,
@@ -393,25 +393,11 @@ class ServoTracker:
             b = np.where(obs.visible, obs.bearing, b)
             r = np.where(obs.visible, obs.range, r)
             n_visible = int(obs.visible.sum())
-        servo = self.servo
-        t = state.target
-        turret, pan = float(state.joints[0]), float(state.joints[1])
-        gb = turret + pan
-        if u_m is None:
-            u_v = float(servo.command(b[t]))
-            b_next, r_next = b, r
-        else:
-            u_v = float(servo.command(b[t], target_range=r[t], gaze_in_body=gb, efference_copy=u_m))
-            b_next = servo.predicted_bearing(b, r, gb, u_m)
-            beta = gb - b
-            q = np.stack([r * np.cos(beta), r * np.sin(beta)], axis=-1)
-            q1 = point_in_next_frame(q, u_m, self.params.dt)
-            r_next = np.hypot(q1[:, 0], q1[:, 1])
-        rates = self.abilities.joint_rates(u_v)
-        joints = _integrate_joints(turret, pan, float(rates[0]), float(rates[1]), self.params)
-        turned = float(joints[0] + joints[1]) - gb
-        belief = frozen_array(wrap_angle(b_next + turned))
-        new = ServoState(belief, r_next, joints, t)
+        u_v, rates, joints, belief, r_next = self.servo._belief_step(
+            b, r, state.joints, u_m, state.target, self.abilities, self.params
+        )
+        belief = frozen_array(belief)
+        new = ServoState(belief, r_next, joints, state.target)
         return TrackerStep(
             state=new,
             gaze_rate=u_v,
