@@ -22,7 +22,9 @@ from collections.abc import Sequence
 
 __all__ = ["main", "build_parser"]
 
-_BACKENDS = ("loky", "threading", "multiprocessing", "dask", "ray")
+# joblib's "multiprocessing" and "ray" backends refuse the sweep's unordered result
+# generator (joblib.Parallel(return_as="generator_unordered")): not offered.
+_BACKENDS = ("loky", "threading", "dask")
 _DEFAULT_TRACKERS = "learned,ekf,mpc"  # kept equal to config.TRACKER_NAMES (a test checks)
 
 
@@ -77,8 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="parallel jobs (default: all local cores; with --quick, 1: "
                        "the smoke run is too small to pay for starting workers)")
         p.add_argument("--backend", default=None, choices=_BACKENDS,
-                       help="joblib backend (default loky; dask and ray need the "
-                       "'distributed' extra or ray)")
+                       help="joblib backend (default loky; dask needs the "
+                       "'distributed' extra)")
         p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="with --backend dask: address of a running Dask scheduler "
                        "(default: start a local cluster)")
@@ -136,13 +138,6 @@ def _check_args(args: argparse.Namespace) -> dict:
                 "argument --backend: dask needs the 'distributed' extra "
                 "(pip install 'mentaltrack[distributed]')"
             ) from None
-    if args.backend == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise _UsageError(
-                "argument --backend: ray is not installed (pip install ray)"
-            ) from None
     out = args.out
     if not out:
         raise _UsageError("argument --out: must be a folder, got ''")
@@ -186,10 +181,6 @@ def _backend_context(args: argparse.Namespace) -> object:
             )
             client = Client(cluster)
         stack.enter_context(client)
-    elif args.backend == "ray":
-        from ray.util.joblib import register_ray
-
-        register_ray()
     return stack
 
 

@@ -13,6 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from mentaltrack import cli
 from mentaltrack.tasks.config import TRACKER_NAMES
 from mentaltrack.tasks.registry import EXTRA_TRACKER_NAMES
@@ -174,3 +176,25 @@ def test_reproduce_runs_the_ukf_by_name(tmp_path, capsys):
     # dead reckoning with the efference copy: allocentric in stage 3, egocentric before
     assert stages["stage3"]["correct"] > summary["egocentric_rate_geometry"] + 0.4
     assert stages["stage1"]["agree_egocentric"] == 1.0
+
+
+def test_offered_backends_support_the_sweeps_result_generator(tmp_path):
+    """joblib's multiprocessing and Ray backends refuse ``return_as="generator_unordered"``.
+
+    The sweep asks for it, so the CLI does not offer them; when joblib lifts the
+    restriction this test fails, and the backends can be offered again.
+    """
+    import joblib
+
+    assert set(cli._BACKENDS) == {"loky", "threading", "dask"}
+    for backend in ("loky", "threading"):
+        with joblib.parallel_config(backend=backend):
+            joblib.Parallel(n_jobs=2, return_as="generator_unordered")
+    with joblib.parallel_config(backend="multiprocessing"):
+        with pytest.raises(ValueError, match="does not support return_as"):
+            joblib.Parallel(n_jobs=2, return_as="generator_unordered")
+    for refused in ("ray", "multiprocessing"):
+        proc = _python("-m", "mentaltrack.cli", "reproduce", "--out", str(tmp_path / refused),
+                       "--backend", refused)
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+        assert "invalid choice" in proc.stderr and not (tmp_path / refused).exists()

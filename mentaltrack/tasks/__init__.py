@@ -9,8 +9,15 @@
 - :class:`ExperimentResult` -- records, summaries and tables (``results``);
 - :func:`run_experiment` -- the resumable sweep over trackers, stages and runs (``experiment``);
 - :func:`reproduce` -- the paper's experiment and its outputs (``reproduction``);
-- :func:`run_variants` -- the beyond-the-paper variants (``variants``).
+- :func:`run_variants` -- the beyond-the-paper variants (``variants``);
+- :class:`ThreeCupsEnv` -- the trip as a gymnasium environment, registered as
+  ``mentaltrack/ThreeCups-v0``, and :class:`TrackerPolicy` -- any tracker as its
+  policy (``environment``; needs gymnasium, the ``rl`` extra, and is imported
+  on first use).
 """
+
+import importlib.util
+from typing import TYPE_CHECKING, Any
 
 from mentaltrack.tasks.config import ExperimentConfig
 from mentaltrack.tasks.experiment import run_experiment
@@ -22,6 +29,9 @@ from mentaltrack.tasks.scene import CUP_LABELS, ThreeCupsScene
 from mentaltrack.tasks.scoring import Rate, StageSummary, choose, summarise_choices
 from mentaltrack.tasks.store import RunRecord, Store
 from mentaltrack.tasks.variants import Variant, run_variants, variant_grid
+
+if TYPE_CHECKING:
+    from mentaltrack.tasks.environment import Episode, ThreeCupsEnv, TrackerPolicy, run_policy
 
 __all__ = [
     "ThreeCupsScene",
@@ -42,4 +52,41 @@ __all__ = [
     "Variant",
     "run_variants",
     "variant_grid",
+    "ThreeCupsEnv",
+    "TrackerPolicy",
+    "Episode",
+    "run_policy",
 ]
+_ENVIRONMENT = ("ThreeCupsEnv", "TrackerPolicy", "Episode", "run_policy")
+
+
+def __getattr__(name: str) -> Any:
+    """The gymnasium environment's names, imported on first use (gymnasium is optional)."""
+    if name in _ENVIRONMENT:
+        try:
+            from mentaltrack.tasks import environment
+        except ImportError as exc:
+            raise ImportError(
+                f"mentaltrack.tasks.{name} needs gymnasium: pip install 'mentaltrack[rl]'"
+            ) from exc
+        return getattr(environment, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _register_environment() -> None:
+    """Register ``mentaltrack/ThreeCups-v0`` with gymnasium, if gymnasium is installed.
+
+    The environment's module (and so the library behind it) is imported by
+    gymnasium only when the environment is made.
+    """
+    if importlib.util.find_spec("gymnasium") is None:
+        return
+    from gymnasium.envs.registration import register, registry
+
+    if "mentaltrack/ThreeCups-v0" not in registry:
+        register(id="mentaltrack/ThreeCups-v0",
+                 entry_point="mentaltrack.tasks.environment:ThreeCupsEnv")
+
+
+_register_environment()
+

@@ -2,7 +2,8 @@
 
 - :class:`MentalTracker` / :class:`TrackerStep` -- the protocol (``base``);
 - :class:`LearnedTracker` -- the Jordan-Rumelhart forward/inverse pair (``learned``);
-- :class:`EKFTracker` -- EKF dead reckoning of the cups in the base frame (``ekf``);
+- :class:`EKFTracker` -- dead reckoning of the cups in the base frame with filterpy's
+  EKF or UKF (``ekf``);
 - :class:`MPCTracker` -- the analytic model with an MPC gaze controller (``mpc``);
 - :class:`ServoTracker` -- the proportional-servo baseline (``servo``);
 - :func:`compare_forward` / :func:`compare_inverse` -- learned models against the
