@@ -21,15 +21,14 @@ and for :class:`filterpy.kalman.ExtendedKalmanFilter`,
 hx_args=(gb, visible), residual=base_frame.residual_z)`` with ``F =``
 :func:`Fx` and the process noise through :func:`Fu`.
 
-=====================  =====================================================
-``fx(x, dt, u_m)``     the cups after one step of the base's motion
-``Fx(x, dt, u_m)``     its Jacobian in the state, :math:`I_m \\otimes R(-\\omega dt)`
-``Fu(x, dt, u_m)``     its Jacobian in the efference copy ``(v, omega)``
-``hx(x, gb, vis)``     bearings then ranges of the visible cups
-``HJacobian(x, vis)``  the Jacobian of ``hx``
-``residual_z(a, b)``   ``a - b`` with the bearings wrapped to ``[-pi, pi)``
-``z_mean(sigmas, Wm)`` weighted mean of measurements, bearings on the circle
-=====================  =====================================================
+- ``fx(x, dt, efference_copy)``: the cups after one step of the base's motion;
+- ``Fx(x, dt, efference_copy)``: its Jacobian in the state,
+  :math:`I_m \\otimes R(-\\omega\\,dt)`;
+- ``Fu(x, dt, efference_copy)``: its Jacobian in the efference copy ``(v, omega)``;
+- ``hx(x, gaze_in_body, visible)``: bearings then ranges of the visible cups;
+- ``HJacobian(x, visible)``: the Jacobian of ``hx``;
+- ``residual_z(a, b)``: ``a - b`` with the bearings wrapped to ``[-pi, pi)``;
+- ``z_mean(sigmas, Wm)``: the weighted mean of measurements, bearings on the circle.
 
 Every function takes leading batch axes, ``x`` of shape ``(..., 2 m)``, and
 also the column ``(2 m, 1)`` in which filterpy's ExtendedKalmanFilter holds its

@@ -562,7 +562,7 @@ class RobotModel:
             Update ``f``, output ``g``, sampling time :attr:`dt`, with named
             states (:data:`STATE_NAMES`), inputs (:data:`INPUT_NAMES`) and outputs
             (:attr:`output_names`). Its ``params`` are the fields of
-            :attr:`params` but ``dt``, with their values.
+            the model's ``params`` but ``dt``, with their values.
 
         Notes
         -----

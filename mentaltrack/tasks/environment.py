@@ -227,13 +227,13 @@ class ThreeCupsEnv(gymnasium.Env):
         Parameters
         ----------
         action : array_like, shape (1,)
-            The gaze rate ``u_v``, rad/s (clipped to :attr:`action_space`),
+            The gaze rate ``u_v``, rad/s (clipped to ``action_space``),
             split over turret and pan by the stage's synergy.
 
         Returns
         -------
         observation : dict
-            See :attr:`observation_space`.
+            See ``observation_space``.
         reward : float
             Minus the target's absolute bearing after the step, rad.
         terminated : bool
