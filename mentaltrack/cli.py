@@ -23,7 +23,9 @@ from collections.abc import Sequence
 
 __all__ = ["main", "build_parser"]
 
-_BACKENDS = ("loky", "threading", "multiprocessing", "dask", "ray")
+# joblib's "multiprocessing" and "ray" backends refuse the sweep's unordered result
+# generator (joblib.Parallel(return_as="generator_unordered")): not offered.
+_BACKENDS = ("loky", "threading", "dask")
 _DEFAULT_TRACKERS = "learned,ekf,mpc"  # kept equal to config.TRACKER_NAMES (a test checks)
 
 
@@ -71,15 +73,15 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default 0)")
         p.add_argument("--trackers", default=_DEFAULT_TRACKERS, metavar="NAMES",
                        help=f"comma-separated trackers (default {_DEFAULT_TRACKERS}; "
-                       "also: servo)")
+                       "also: servo, ukf)")
         p.add_argument("--quick", action="store_true",
                        help="the CI smoke run: 2 runs, short trips, small training budget")
         p.add_argument("--jobs", type=int, default=None, metavar="N",
                        help="parallel jobs (default: all local cores; with --quick, 1: "
                        "the smoke run is too small to pay for starting workers)")
         p.add_argument("--backend", default=None, choices=_BACKENDS,
-                       help="joblib backend (default loky; dask and ray need the "
-                       "'distributed' extra or ray)")
+                       help="joblib backend (default loky; dask needs the "
+                       "'distributed' extra)")
         p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="with --backend dask: address of a running Dask scheduler "
                        "(default: start a local cluster)")
@@ -141,13 +143,6 @@ def _check_args(args: argparse.Namespace) -> dict:
             raise _UsageError(
                 "argument --backend: dask needs the 'distributed' extra "
                 "(pip install 'mentaltrack[distributed]')"
-            ) from None
-    if args.backend == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise _UsageError(
-                "argument --backend: ray is not installed (pip install ray)"
             ) from None
     out = args.out
     if not out:
@@ -220,10 +215,6 @@ def _backend_context(args: argparse.Namespace) -> object:
             )
             client = Client(cluster)
         stack.enter_context(client)
-    elif args.backend == "ray":
-        from ray.util.joblib import register_ray
-
-        register_ray()
     return stack
 
 
