@@ -126,8 +126,8 @@ def test_learned_closed_loop_is_the_trip(number):
 
 
 def test_params_are_honoured_as_a_system_built_with_them():
-    changed = RobotParams(turret_rate_max=0.15, pan_rate_max=0.2, v_max=0.3)
-    diff = {"turret_rate_max": 0.15, "pan_rate_max": 0.2, "v_max": 0.3}
+    changed = RobotParams(turret_rate_max=0.02, pan_rate_max=0.03, v_max=0.49)
+    diff = {"turret_rate_max": 0.02, "pan_rate_max": 0.03, "v_max": 0.49}
     tracker = LearnedTracker(_learned_pairs()[3])
     seed = 5
     x0, s0 = _first_state(tracker, seed, RobotParams())
