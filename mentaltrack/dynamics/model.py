@@ -23,6 +23,7 @@ axes), CasADi (``SX``/``MX``) and PyTorch (differentiable).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field, fields
 from typing import Any, Sequence
 
@@ -247,21 +248,24 @@ class RobotModel:
         lim = self.params.rate_limits
         return [ops.clip(u[i], -float(lim[i]), float(lim[i])) for i in range(N_INPUTS)]
 
-    def _next_components(self, ops: Any, x: Sequence[Any], u: Sequence[Any]) -> list[Any]:
+    def _next_components(
+        self, ops: Any, x: Sequence[Any], u: Sequence[Any], saturate: bool = True
+    ) -> list[Any]:
         p = self.params
         dt = p.dt
-        v, w, rt, rp, rl = self._clipped_inputs(ops, u)
+        v, w, rt, rp, rl = self._clipped_inputs(ops, u) if saturate else u
         a = 0.5 * dt * w
         chord = v * dt * ops.sinc(a)
         heading = x[THETA] + a
-        jl = p.joint_limits
+        joints = [x[TURRET] + rt * dt, x[PAN] + rp * dt, x[TILT] + rl * dt]
+        if saturate:  # each joint stops at its angle limits
+            jl = p.joint_limits
+            joints = [ops.clip(q, float(jl[k, 0]), float(jl[k, 1])) for k, q in enumerate(joints)]
         return [
             x[PX] + chord * ops.cos(heading),
             x[PY] + chord * ops.sin(heading),
             x[THETA] + w * dt,
-            ops.clip(x[TURRET] + rt * dt, float(jl[0, 0]), float(jl[0, 1])),
-            ops.clip(x[PAN] + rp * dt, float(jl[1, 0]), float(jl[1, 1])),
-            ops.clip(x[TILT] + rl * dt, float(jl[2, 0]), float(jl[2, 1])),
+            *joints,
         ]
 
     def _output_components(self, ops: Any, x: Sequence[Any]) -> tuple[list, list, list]:
@@ -524,28 +528,52 @@ class RobotModel:
         return J
 
     # ---------------------------------------------------------- exports
-    def casadi_functions(self, symbolic: str = "SX") -> tuple[Any, Any]:
+    def casadi_functions(
+        self, symbolic: str = "SX", *, name: str = "robot", saturate: bool = True
+    ) -> tuple[Any, Any]:
         """Build ``casadi.Function`` objects ``f(x, u) -> x_next`` and ``g(x) -> y``.
 
         Parameters
         ----------
         symbolic : {"SX", "MX"}
             CasADi symbol type used to trace the equations.
+        name : str
+            Prefix of the functions' names: they are called ``{name}_f`` and
+            ``{name}_g``, so that the functions of several models generated into
+            one C file (``casadi.CodeGenerator``) do not collide. A C identifier
+            (letters, digits and ``_``, not starting with a digit).
+        saturate : bool
+            Whether ``f`` applies the actuators' saturations, as :meth:`f` does
+            (rates clipped to :attr:`RobotParams.rate_limits`, joints stopped at
+            :attr:`RobotParams.joint_limits`). ``False`` gives the smooth model
+            without either, for an optimiser that imposes the limits as
+            constraints (the MPC).
 
         Returns
         -------
         tuple of casadi.Function
-            ``(f, g)`` with inputs/outputs named ``x``, ``u``, ``x_next``, ``y``.
+            ``(f, g)`` with inputs/outputs named ``x`` (shape (6, 1)), ``u``
+            (shape (5, 1)), ``x_next`` (shape (6, 1)) and ``y`` (shape (3 m, 1)).
         """
         import casadi as ca
 
         if symbolic not in ("SX", "MX"):
             raise ValueError(f"symbolic must be 'SX' or 'MX', got {symbolic!r}")
+        if not isinstance(name, str) or re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name) is None:
+            raise ValueError(
+                f"name must be a C identifier (letters, digits, '_'; not starting with a digit),"
+                f" got {name!r}"
+            )
+        if not isinstance(saturate, (bool, np.bool_)):
+            raise TypeError(f"saturate must be a bool, got {saturate!r}")
         sym = getattr(ca, symbolic)
         x = sym.sym("x", N_STATES)
         u = sym.sym("u", N_INPUTS)
-        f = ca.Function("f", [x, u], [self.f(x, u)], ["x", "u"], ["x_next"])
-        g = ca.Function("g", [x], [self.g(x)], ["x"], ["y"])
+        ops = ops_for(x)
+        xs, us = _split(x, N_STATES, "x"), _split(u, N_INPUTS, "u")
+        x_next = _join(self._next_components(ops, xs, us, saturate=bool(saturate)), x)
+        f = ca.Function(f"{name}_f", [x, u], [x_next], ["x", "u"], ["x_next"])
+        g = ca.Function(f"{name}_g", [x], [self.g(x)], ["x"], ["y"])
         return f, g
 
     def to_iosystem(self, name: str = "robot") -> Any:
