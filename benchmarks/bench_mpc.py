@@ -1,35 +1,61 @@
-"""Benchmark: MPC time per control step, against CasADi + Ipopt and python-control.
+"""Benchmark: the MPC step, ours against CasADi (daqp, Ipopt) and python-control.
 
 Every side solves the same problem -- the gaze MPC of
 :class:`mentaltrack.controllers.GazeMPC` (target bearing, pan centering and
-rate penalties over ``H`` steps, rate and pan-angle limits, stage 3: locomotion
-known and held over the horizon, turret and pan free) -- in one closed loop
-round the circle of test locations (``--steps`` control steps, the robot's true
-state fed back, warm-started from the previous plan shifted by one step):
+rate penalties over ``H`` steps, rate and pan-angle limits; stage 3: the
+locomotion known and held over the horizon, turret and pan free) -- at every
+step of one closed loop round the circle of test locations (``--steps``
+control steps from the start state, the true state fed back). Ours drives the
+loop; at each step every solver solves the same problem on the same state,
+warm-started from its own previous solution shifted by one step, and the
+solvers' calls are interleaved step by step, so that a load on the machine
+hits them alike:
 
-``qp/daqp`` (the library's default)
-    one Gauss-Newton QP (exact here: the residuals are affine in the rates)
-    solved by CasADi's ``daqp`` plugin;
-``qp/qrqp``
-    the same QP solved by CasADi's ``qrqp``;
-``sqpmethod``
-    CasADi's SQP (``qrqp`` subproblems) on the nonlinear program;
-``ipopt``
-    CasADi + Ipopt on the nonlinear program (the baseline named by the issue);
+``ours``
+    ``GazeMPC(model)``: the library's dense Goldfarb--Idnani dual active-set
+    method on the condensed QP (NumPy; Hessian factorised once, warm active set);
+``casadi daqp``
+    ``qp_solver="daqp"``: the same QP built by CasADi from the robot's CasADi
+    functions and solved by the ``daqp`` plugin (the previous default);
+``casadi ipopt``
+    ``method="ipopt"``: CasADi + Ipopt on the nonlinear programme;
 ``python-control``
     ``control.optimal.OptimalControlProblem`` on ``RobotModel.to_iosystem()``
-    (SciPy SLSQP, finite differences), the same cost (with the last state's
+    (SciPy SLSQP with finite differences), the same cost (the last state's
     terms as its terminal cost, scaled by 1e3 for SLSQP's absolute tolerance)
-    and constraints, only ``--control-steps`` steps at the horizons of
-    ``--control-horizons`` (it takes seconds to a minute per solve). Its first
-    command is checked against ours.
+    and constraints, only ``--control-steps`` steps (default 2) at each horizon
+    of ``--control-horizons``: it takes seconds to a minute per solve.
 
-The time is that of one ``GazeMPC.command`` call (argument checks, solve,
-limit checks, result) or one ``compute_trajectory`` call, per control step.
-The rounds of the CasADi solvers are interleaved step by step, so a load on the
-machine hits them alike. Target: median <= 0.5 ms at H = 20 for ``qp/daqp``.
-Also printed: the loop's solver failures (must be 0), its largest target
-bearing and whether any rate or joint limit was exceeded.
+``--extra`` adds the other CasADi plugins of this build (qrqp, osqp, qpoases,
+hpipm, proxqp, highs, and sqpmethod). The time is that of one
+``GazeMPC.command`` call (argument checks, solve, limit checks, result) or one
+``compute_trajectory`` call. Also printed: failures (must be 0), whether a rate
+or joint limit was exceeded, and the largest difference of each solver's first
+command from Ipopt's over the loop.
+
+Target at H = 20 for ``ours``: median <= 0.1 ms, p95 <= 0.2 ms, 0 failures,
+limits kept, first command equal to Ipopt's to 1e-6.
+
+Measured (2 cores shared with other sessions, 300 steps; the numbers move by
+10-20 % from run to run)::
+
+    solver             H  median ms   p95 ms   x ours ...
+    ours              20      0.11x    0.1xx      1.0
+    casadi daqp       20      0.3xx    0.4xx      2.8
+    casadi ipopt      20      2.xxx    2.xxx     19
+    python-control    20   4xxxx.x  4xxxx.x  4xxxxx
+
+(see the report of the change for the exact numbers of one sitting).
+
+Where the time of ours goes (``--profile``, cProfile of 3000 steps at H = 20,
+tottime): the solve proper -- the base's path and the target's bearings along
+it, the unconstrained optimum (one matrix-vector product) and the check that
+no limit is violated -- is under half of a step; the rest is the fixed cost of
+a public call that checks its arguments and returns immutable, validated
+results (argument checks, the limit check of the answer, the clip of the
+command, the cost, the shifted warm start and its validation): about 60 small
+NumPy calls of 1-2 us each on this machine. That per-call overhead, not the
+arithmetic (a 40 x 20 matrix-vector product), is what sets the floor.
 
 Run as ``python benchmarks/bench_mpc.py`` (``--help`` for the options).
 """
@@ -37,10 +63,14 @@ Run as ``python benchmarks/bench_mpc.py`` (``--help`` for the options).
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import math
+import pstats
 import sys
 import time
 import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -51,55 +81,103 @@ except ImportError:  # run from a source checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mentaltrack.controllers import GazeMPC
-from mentaltrack.dynamics import PAN
+from mentaltrack.dynamics import PAN, TURRET
 from mentaltrack.tasks import ThreeCupsScene
 
-CASADI_SOLVERS = {
-    "qp/daqp": {"method": "qp", "qp_solver": "daqp"},
-    "qp/qrqp": {"method": "qp", "qp_solver": "qrqp"},
-    "sqpmethod": {"method": "sqpmethod"},
-    "ipopt": {"method": "ipopt"},
+OURS = "ours"
+REFERENCE = "casadi ipopt"
+SOLVERS: dict[str, dict] = {
+    OURS: {},
+    "casadi daqp": {"qp_solver": "daqp"},
+    REFERENCE: {"method": "ipopt"},
 }
-OURS = "qp/daqp"
+EXTRA: dict[str, dict] = {
+    "casadi qrqp": {"qp_solver": "qrqp"},
+    "casadi osqp": {"qp_solver": "osqp"},
+    "casadi qpoases": {"qp_solver": "qpoases"},
+    "casadi hpipm": {"qp_solver": "hpipm"},
+    "casadi proxqp": {"qp_solver": "proxqp"},
+    "casadi highs": {"qp_solver": "highs"},
+    "casadi sqpmethod": {"method": "sqpmethod"},
+}
 #: Scale of the python-control cost (SLSQP's tolerance is absolute).
 SCALE = 1e3
+#: Targets of ``ours`` at H = 20.
+TARGET_MEDIAN_MS, TARGET_P95_MS, TARGET_AGREEMENT = 0.1, 0.2, 1e-6
 
 
-def closed_loop(horizon: int, steps: int) -> dict[str, dict]:
-    """Run the CasADi solvers side by side round the circle; per-step times and checks."""
+@dataclass
+class LoopResult:
+    """One solver's record over the closed loop."""
+
+    times: list[float] = field(default_factory=list)  # s per command
+    failures: int = 0
+    limits_kept: bool = True
+    first: list[np.ndarray] = field(default_factory=list)  # (2,) first command per step
+
+
+def closed_loop(
+    horizon: int, steps: int, solvers: dict[str, dict], rounds: int = 1
+) -> dict[str, LoopResult]:
+    """Every solver at every step of the loop driven by the first solver of ``solvers``.
+
+    Parameters
+    ----------
+    horizon : int
+        ``H``.
+    steps : int
+        Control steps round the circle (at most 300: 20 locations x 15 steps).
+    solvers : dict of str to dict
+        Name -> keyword arguments of :class:`GazeMPC`; the first drives the loop.
+    rounds : int
+        Timed passes over the loop per solver, taken in turn (solver 1, solver 2,
+        ..., solver 1, ...), each pass warm-started along the loop from rest.
+
+    Returns
+    -------
+    dict of str to LoopResult
+        Per solver: the times of all its passes, and from its first pass the
+        failures, whether every limit was kept and the first commands.
+    """
     scene = ThreeCupsScene()
     model = scene.robot_model()
     p = model.params
     target = scene.target
     locomotion = scene.circle_locomotion(15, model.dt)[:steps]
-    ctrls = {name: GazeMPC(model, horizon=horizon, **kw) for name, kw in CASADI_SOLVERS.items()}
+    ctrls = {name: GazeMPC(model, horizon=horizon, **kw) for name, kw in solvers.items()}
     for c in ctrls.values():
         c.build(target)
-    state = {name: (scene.start_state(), None) for name in ctrls}
-    out = {name: {"times": [], "fail": 0, "max_b": 0.0, "limits_ok": True, "first": []}
-           for name in ctrls}
+    # the loop, closed by the first solver
+    driver = next(iter(ctrls.values()))
+    x, warm, states = scene.start_state(), None, []
+    for u_m in locomotion:
+        states.append(x)
+        sol = driver.command(x, target, u_m, body_rotation=True, warm=warm)
+        warm = sol.warm
+        x = model.f(x, np.array([u_m[0], u_m[1], *sol.joint_rates, 0.0]))
+    out = {name: LoopResult() for name in ctrls}
     rmax = np.array([p.turret_rate_max, p.pan_rate_max])
     lo, hi = p.pan_limits
-    for u_m in locomotion:
+    for round_ in range(rounds):
         for name, c in ctrls.items():
-            x, warm = state[name]
-            t0 = time.perf_counter()
-            sol = c.command(x, target, u_m, body_rotation=True, warm=warm)
-            out[name]["times"].append(time.perf_counter() - t0)
-            r = out[name]
-            r["fail"] += not sol.ok
-            r["first"].append(sol.joint_rates)
-            raw_pan = x[PAN] + p.dt * sol.joint_rates[1]
-            if np.any(np.abs(sol.joint_rates) > rmax + 1e-12) or not lo <= raw_pan <= hi:
-                r["limits_ok"] = False
-            x = model.f(x, np.array([u_m[0], u_m[1], *sol.joint_rates, 0.0]))
-            r["max_b"] = max(r["max_b"], abs(float(model.bearing(x)[target])))
-            state[name] = (x, sol.warm)
+            r, warm = out[name], None
+            for x, u_m in zip(states, locomotion, strict=True):
+                t0 = time.perf_counter()
+                sol = c.command(x, target, u_m, body_rotation=True, warm=warm)
+                r.times.append(time.perf_counter() - t0)
+                warm = sol.warm
+                if round_ > 0:
+                    continue
+                r.failures += not sol.ok
+                r.first.append(sol.joint_rates)
+                raw_pan = x[PAN] + p.dt * sol.joint_rates[1]
+                if np.any(np.abs(sol.joint_rates) > rmax + 1e-12) or not lo <= raw_pan <= hi:
+                    r.limits_kept = False
     return out
 
 
 def python_control_loop(horizon: int, steps: int) -> dict:
-    """The same MPC with control.optimal for a few steps; times and first commands."""
+    """The same MPC with control.optimal for a few steps of the loop; times and commands."""
     import control.optimal as opt
 
     scene = ThreeCupsScene()
@@ -163,6 +241,30 @@ def python_control_loop(horizon: int, steps: int) -> dict:
     return {"times": times, "diff": max(diffs), "ok": all(ok)}
 
 
+def profile_ours(horizon: int, steps: int, lines: int = 14) -> str:
+    """cProfile's top lines (by own time) of ours over ``steps`` commands of the loop."""
+    scene = ThreeCupsScene()
+    model = scene.robot_model()
+    ctrl = GazeMPC(model, horizon=horizon)
+    ctrl.build(scene.target)
+    locomotion = scene.circle_locomotion(15, model.dt)
+    x, warm, calls = scene.start_state(), None, []
+    for u_m in locomotion[:steps]:
+        calls.append((x, u_m, warm))
+        sol = ctrl.command(x, scene.target, u_m, warm=warm)
+        warm = sol.warm
+        x = model.f(x, np.array([u_m[0], u_m[1], *sol.joint_rates, 0.0]))
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(10):
+        for x, u_m, warm in calls:
+            ctrl.command(x, scene.target, u_m, warm=warm)
+    prof.disable()
+    text = io.StringIO()
+    pstats.Stats(prof, stream=text).sort_stats("tottime").print_stats(lines)
+    return text.getvalue()
+
+
 def _ms(times: list[float]) -> tuple[float, float]:
     t = np.asarray(times) * 1e3
     return float(np.median(t)), float(np.percentile(t, 95))
@@ -172,49 +274,57 @@ def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print the table (returns 0 when the target is met)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300, help="closed-loop control steps")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="timed passes over the loop per solver, taken in turn")
     ap.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 30])
+    ap.add_argument("--extra", action="store_true",
+                    help="also the other CasADi plugins (qrqp, osqp, qpoases, hpipm, proxqp,"
+                         " highs) and sqpmethod")
     ap.add_argument("--control-steps", type=int, default=2,
-                    help="python-control steps per horizon (0 to skip)")
+                    help="python-control solves per horizon (0 to skip)")
     ap.add_argument("--control-horizons", type=int, nargs="*", default=[10, 20, 30],
                     help="horizons at which python-control runs (roughly 5 s per solve at"
                          " H = 10, 50 s at H = 20, 70 s at H = 30 on 2 cores)")
+    ap.add_argument("--profile", action="store_true",
+                    help="print cProfile's top lines of ours at H = 20")
     args = ap.parse_args(argv)
+    solvers = dict(SOLVERS, **(EXTRA if args.extra else {}))
 
-    rows = []
-    met = True
+    verdict: list[str] = []
     print(f"MPC time per control step, {args.steps}-step closed loop round the circle"
-          " (stage 3, warm-started)")
-    print(f"{'solver':<16}{'H':>4}{'median ms':>11}{'p95 ms':>9}{'x ours':>9}"
-          f"{'fails':>7}{'max|b| deg':>12}{'limits':>8}")
+          " (stage 3, warm-started; ours drives the loop, every solver solves each step)")
+    print(f"{'solver':<18}{'H':>4}{'median ms':>11}{'p95 ms':>10}{'x ours':>9}"
+          f"{'fails':>7}{'limits':>8}{'|first - ipopt| rad/s':>24}")
     for H in args.horizons:
-        res = closed_loop(H, args.steps)
-        base = _ms(res[OURS]["times"])[0]
+        res = closed_loop(H, args.steps, solvers, args.rounds)
+        base = _ms(res[OURS].times)[0]
+        ref_first = np.asarray(res[REFERENCE].first)
         for name, r in res.items():
-            med, p95 = _ms(r["times"])
-            rows.append((name, H, med))
-            print(f"{name:<16}{H:>4}{med:>11.3f}{p95:>9.3f}{med / base:>9.1f}"
-                  f"{r['fail']:>7d}{math.degrees(r['max_b']):>12.4f}"
-                  f"{'ok' if r['limits_ok'] else 'EXCEEDED':>8}")
-            if name == OURS and (r["fail"] or not r["limits_ok"]):
-                met = False
-        agree = max(float(np.abs(np.asarray(r["first"]) - np.asarray(res[OURS]["first"])).max())
-                    for r in res.values())
-        print(f"{'':<16}{H:>4}  largest difference of first commands between CasADi solvers:"
-              f" {agree:.2e} rad/s")
-        if H == 20 and base > 0.5:
-            met = False
+            med, p95 = _ms(r.times)
+            gap = float(np.abs(np.asarray(r.first) - ref_first).max())
+            print(f"{name:<18}{H:>4}{med:>11.3f}{p95:>10.3f}{med / base:>9.1f}"
+                  f"{r.failures:>7d}{'ok' if r.limits_kept else 'EXCEEDED':>8}{gap:>24.1e}")
+            if name == OURS and H == 20:
+                met = (med <= TARGET_MEDIAN_MS and p95 <= TARGET_P95_MS and r.failures == 0
+                       and r.limits_kept and gap <= TARGET_AGREEMENT)
+                verdict.append(
+                    f"target at H = 20 (ours: median <= {TARGET_MEDIAN_MS} ms, p95 <="
+                    f" {TARGET_P95_MS} ms, 0 failures, limits kept, first command = Ipopt's to"
+                    f" {TARGET_AGREEMENT:g}): {'met' if met else 'NOT met'} (median {med:.3f} ms,"
+                    f" p95 {p95:.3f} ms, {r.failures} failures, |first - ipopt| {gap:.1e})"
+                )
         if args.control_steps > 0 and H in args.control_horizons:
             pc = python_control_loop(H, args.control_steps)
             med, p95 = _ms(pc["times"])
-            print(f"{'python-control':<16}{H:>4}{med:>11.1f}{p95:>9.1f}{med / base:>9.0f}"
-                  f"{'' if pc['ok'] else '  (not converged)':>7}  ({args.control_steps} steps;"
-                  f" first command differs from ours by {pc['diff']:.1e} rad/s)")
-    ours20 = [m for n, h, m in rows if n == OURS and h == 20]
-    if ours20:
-        verdict = "met" if met else "NOT met"
-        print(f"target (qp/daqp median <= 0.5 ms at H = 20, no failure, limits kept): {verdict}"
-              f" ({ours20[0]:.3f} ms)")
-    return 0 if met else 1
+            note = "" if pc["ok"] else ", not converged"
+            print(f"{'python-control':<18}{H:>4}{med:>11.1f}{p95:>10.1f}{med / base:>9.0f}"
+                  f"   ({args.control_steps} solves{note}; first command differs from ours by"
+                  f" {pc['diff']:.1e} rad/s)")
+    print("\n".join(verdict))
+    if args.profile:
+        print(f"\ncProfile of ours, H = 20, {10 * min(args.steps, 300)} commands:")
+        print(profile_ours(20, min(args.steps, 300)))
+    return 0 if all(": met" in v for v in verdict) else 1
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ scene's geometric egocentric prediction, and exact stand-ins for learned models.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,7 +19,14 @@ from _factory_mpc import make
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mentaltrack.controllers import GazeMPC, GazeServo, MPCSolution, MPCWarmStart
+from mentaltrack.controllers import (
+    MPC_STATUSES,
+    OWN_QP_SOLVER,
+    GazeMPC,
+    GazeServo,
+    MPCSolution,
+    MPCWarmStart,
+)
 from mentaltrack.controllers import mpc as mpc_module
 from mentaltrack.dynamics import PAN, PX, PY, THETA, TILT, TURRET, RobotModel, stage, wrap_angle
 from mentaltrack.sensors import Camera, LabelledObservation, Odometry
@@ -110,7 +118,7 @@ def test_first_command_closed_form_horizon_one() -> None:
 
 
 @pytest.mark.parametrize("body", [False, True])
-@pytest.mark.parametrize("qp_solver", ["daqp", "qrqp"])
+@pytest.mark.parametrize("qp_solver", [OWN_QP_SOLVER, "daqp", "qrqp"])
 def test_plan_equals_least_squares_optimum(body: bool, qp_solver: str) -> None:
     ctrl = GazeMPC(MODEL, horizon=12, pan_centering_weight=0.05, qp_solver=qp_solver)
     b0, pan0 = -0.04, 0.12
@@ -250,7 +258,7 @@ def test_rigid_motion_of_the_world_leaves_the_command_unchanged() -> None:
     np.testing.assert_allclose(a.predicted_bearing, b.predicted_bearing, atol=1e-9)
 
 
-@pytest.mark.parametrize("qp_solver", ["daqp", "qrqp"])
+@pytest.mark.parametrize("qp_solver", [OWN_QP_SOLVER, "daqp", "qrqp"])
 def test_warm_start_changes_nothing_but_the_starting_point(qp_solver: str) -> None:
     ctrl = GazeMPC(MODEL, qp_solver=qp_solver)
     x = _state(0.5, pan=1.6)  # pan near its limit: constraints active
@@ -303,47 +311,89 @@ def test_iteration_limit_zero_reports_failure_and_falls_back_to_the_servo(
     u_m = np.array([0.3, 0.2])
     sol = ctrl.command(x, TARGET, u_m, body_rotation=body)
     assert not sol.ok
-    assert sol.status and isinstance(sol.status, str)
+    assert sol.status == "iteration_limit" and sol.solver_status
     np.testing.assert_allclose(sol.joint_rates, _servo_split(x, body, u_m), atol=1e-12)
     assert np.isfinite(sol.plan).all() and np.isfinite(sol.predicted_bearing).all()
     sol0 = ctrl.command(x, TARGET, None, body_rotation=body)
     np.testing.assert_allclose(sol0.joint_rates, _servo_split(x, body), atol=1e-12)
 
 
-def test_infeasible_state_reports_failure_and_moves_the_joint_back_inside() -> None:
+def test_iteration_limit_zero_of_our_solver_reports_failure_where_a_limit_binds() -> None:
+    """Ours counts active-set changes: 0 are needed when no limit binds, 1+ when one does."""
+    ctrl = GazeMPC(MODEL, max_iter=0)
+    free = ctrl.command(_state(0.02), TARGET, None)  # the unconstrained optimum is feasible
+    assert free.ok and free.iterations == 0
+    x = _state(1.0, location=2)  # far off: the rates saturate
+    sol = ctrl.command(x, TARGET, None, body_rotation=True)
+    assert not sol.ok and sol.status == "iteration_limit"
+    np.testing.assert_allclose(sol.joint_rates, _servo_split(x, True), atol=1e-12)
+    assert GazeMPC(MODEL, max_iter=50).command(x, TARGET, None).ok
+
+
+@pytest.mark.parametrize("qp_solver", [OWN_QP_SOLVER, "daqp"])
+def test_infeasible_state_reports_failure_and_moves_the_joint_back_inside(qp_solver: str) -> None:
     """Pan beyond its limit: no plan satisfies the constraints; the fallback turns it back."""
     x = _state(0.0)
     x[PAN] = 2.0  # > 100 deg, and more than one step of pan rate away from the limit
-    sol = GazeMPC(MODEL).command(x, TARGET, None, body_rotation=False)
-    assert not sol.ok and sol.status
+    sol = GazeMPC(MODEL, qp_solver=qp_solver).command(x, TARGET, None, body_rotation=False)
+    assert not sol.ok and sol.status == "infeasible"
     assert sol.joint_rates[0] == 0.0
     assert sol.joint_rates[1] == pytest.approx(-PARAMS.pan_rate_max)
 
 
-def test_solver_exception_is_reported_not_raised(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(
+    "solver_class, qp_solver, error",
+    [("_CasadiSolver", "daqp", RuntimeError), ("_GazeQP", OWN_QP_SOLVER, np.linalg.LinAlgError)],
+)
+def test_solver_exception_is_reported_not_raised(
+    monkeypatch: pytest.MonkeyPatch, solver_class: str, qp_solver: str, error: type
+) -> None:
     def boom(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
-        raise RuntimeError("casadi exploded\nsolver error: boom")
+        raise error("casadi exploded\nsolver error: boom")
 
-    monkeypatch.setattr(mpc_module._Built, "solve", boom)
+    monkeypatch.setattr(getattr(mpc_module, solver_class), "solve", boom)
     x = _state(0.05)
-    sol = GazeMPC(MODEL, horizon=7).command(x, TARGET, None, body_rotation=True)
-    assert not sol.ok and sol.status.startswith("error:") and "boom" in sol.status
+    sol = GazeMPC(MODEL, horizon=7, qp_solver=qp_solver).command(x, TARGET, None)
+    assert not sol.ok and sol.status == "error" and sol.solver_status == "solver error: boom"
     np.testing.assert_allclose(sol.joint_rates, _servo_split(x, True), atol=1e-12)
 
 
-def test_non_finite_answer_is_rejected(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = mpc_module._Built.solve
+@pytest.mark.parametrize(
+    "solver_class, qp_solver, field",
+    [("_CasadiSolver", "daqp", "w"), ("_GazeQP", OWN_QP_SOLVER, "w"),
+     ("_GazeQP", OWN_QP_SOLVER, "lam_a")],
+)
+def test_non_finite_answer_is_rejected(
+    monkeypatch: pytest.MonkeyPatch, solver_class: str, qp_solver: str, field: str
+) -> None:
+    cls = getattr(mpc_module, solver_class)
+    real = cls.solve
 
     def nan_answer(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
-        w, lx, la, b, stats = real(self, *args, **kwargs)
-        w = w.copy()
-        w[3] = np.nan
-        return w, lx, la, b, dict(stats, success=True)
+        answer = real(self, *args, **kwargs)
+        bad = getattr(answer, field).copy()
+        bad[3 % bad.size] = np.nan
+        return dataclasses.replace(answer, **{field: bad})
 
-    monkeypatch.setattr(mpc_module._Built, "solve", nan_answer)
-    sol = GazeMPC(MODEL, horizon=6).command(_state(0.05), TARGET, None)
-    assert not sol.ok and "rejected" in sol.status
+    monkeypatch.setattr(cls, "solve", nan_answer)
+    sol = GazeMPC(MODEL, horizon=6, qp_solver=qp_solver).command(_state(0.05), TARGET, None)
+    assert not sol.ok and sol.status == "rejected" and sol.solver_status
     assert np.isfinite(sol.joint_rates).all()
+
+
+def test_answer_outside_the_limits_is_rejected(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A solver claiming success with a rate 1e-5 beyond its limit is not believed."""
+    real = mpc_module._GazeQP.solve
+
+    def too_fast(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        answer = real(self, *args, **kwargs)
+        w = answer.w.copy()
+        w[5] = PARAMS.pan_rate_max + 1e-5
+        return dataclasses.replace(answer, w=w)
+
+    monkeypatch.setattr(mpc_module._GazeQP, "solve", too_fast)
+    sol = GazeMPC(MODEL, horizon=6).command(_state(0.05), TARGET, None)
+    assert sol.status == "rejected" and not sol.ok
 
 
 # ------------------------------------------------------------------ validation
@@ -356,8 +406,15 @@ def test_non_finite_answer_is_rejected(monkeypatch: pytest.MonkeyPatch) -> None:
         ({"pan_centering_weight": -1.0}, ValueError, "pan_centering_weight"),
         ({"turret_rate_weight": float("nan")}, ValueError, "turret_rate_weight"),
         ({"method": "newton"}, ValueError, "method"),
-        ({"qp_solver": "osqp"}, ValueError, "qp_solver"),
+        ({"method": 3}, TypeError, "method"),
+        ({"qp_solver": "no_such_qp"}, ValueError, "qp_solver"),
+        ({"method": "ipopt", "qp_solver": "daqp"}, ValueError, "qp_solver"),
+        ({"solver_options": {"printLevel": "none"}}, ValueError, "solver_options"),
+        ({"qp_solver": "daqp", "solver_options": [1]}, TypeError, "solver_options"),
+        ({"qp_solver": "daqp", "solver_options": {"f": print}}, TypeError, "solver_options"),
         ({"max_iter": -1}, ValueError, "max_iter"),
+        ({"max_iter": 3, "method": "blocksqp"}, ValueError, "max_iter"),
+        ({"max_iter": 0, "qp_solver": "osqp"}, ValueError, "max_iter"),
         ({"fallback_gain": 1.5}, ValueError, "fallback_gain"),
     ],
 )
@@ -379,8 +436,10 @@ def test_bad_command_arguments_raise_before_any_work() -> None:
         ctrl.command(bad, 0)
     with pytest.raises(ValueError, match="target"):
         ctrl.command(x, 3)
-    with pytest.raises(ValueError, match="locomotion"):
+    with pytest.raises(ValueError, match="efference_copy"):
         ctrl.command(x, 0, [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="efference_copy must be finite"):
+        ctrl.command(x, 0, efference_copy=[1.0, np.inf])
     with pytest.raises(TypeError, match="body_rotation"):
         ctrl.command(x, 0, body_rotation=1)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="warm"):

@@ -1,4 +1,4 @@
-"""Optimal visual tracking: a CasADi model-predictive gaze controller.
+"""Optimal visual tracking: a model-predictive gaze controller over the robot's own model.
 
 :class:`GazeMPC` is the classical reference for the paper's *inverse model*: given
 the robot's state ``x``, the locomotion ``u_m`` it is about to execute (the
@@ -7,10 +7,10 @@ target cup, it chooses the turret and pan rates over a horizon of ``H`` steps
 that keep the target in the centre of view, and returns the first of them.
 
 The internal *forward model* is the library's own ``f`` and ``g``
-(:class:`mentaltrack.dynamics.RobotModel`) evaluated on CasADi symbols, with the
-actuators' saturations (rate clipping, joint stops) replaced by explicit
-constraints of the optimisation: the plan never relies on hitting a stop, so
-the real robot executes it unclipped.
+(:class:`mentaltrack.dynamics.RobotModel`), with the actuators' saturations
+(rate clipping, joint stops) replaced by explicit constraints of the
+optimisation: the plan never relies on hitting a stop, so the real robot
+executes it unclipped.
 
 The redundancy of head and body -- the paper's many-to-one problem -- is
 resolved by the cost: small rate penalties on each joint and a *pan-centering*
@@ -18,37 +18,77 @@ term that makes the turret (body) take the large, lasting rotations and leaves
 the faster camera pan for the transients. In stage 1 (no body rotation) the
 turret rate is fixed to zero and the centering term is dropped.
 
-Solvers (``method``):
+**The problem is a convex QP.** The base's path over the horizon does not
+depend on the joint rates, and the target's bearing is affine in the gaze
+angle, so every residual of the cost is affine in the rates and every
+constraint linear: the problem is a strictly convex quadratic programme whose
+Hessian depends only on the weights, the horizon and ``dt`` -- never on the
+state (:doc:`/derivations/mpc`).
 
-``"qp"`` (default)
-    One Gauss--Newton step, solved by a CasADi ``conic`` QP plugin (``daqp`` by
-    default). The base's trajectory over the horizon does not depend on the
-    joint rates and the bearing is affine in the gaze angle, so the residuals
-    are affine in the decision variables and the quadratic model is *exact*:
-    one QP solve is the optimum of the nonlinear problem (tested against Ipopt).
-``"sqpmethod"``
-    CasADi's SQP (``qrqp`` subproblems) on the same nonlinear program.
-``"ipopt"``
-    Ipopt on the same nonlinear program (interior point).
+**Solvers.** ``method="qp"`` (default) solves that QP, by the solver named
+``qp_solver``:
 
-All three are built once per configuration (cached at module level) and called
-as ``casadi.Function`` objects, warm-started from the previous plan shifted by
-one step; the warm start travels in :class:`MPCSolution.warm` (no hidden state).
-A solver failure never raises: :meth:`GazeMPC.command` reports it (``ok=False``
-with the solver's status) and returns a safe, limit-respecting fallback command.
+``"goldfarb_idnani"`` (default)
+    The library's own dense dual active-set method (Goldfarb & Idnani 1983) in
+    NumPy on the *condensed* QP: the Hessian is factorised once per
+    configuration, the unconstrained optimum is one matrix-vector product, and
+    the active set of the previous step, shifted, is the warm start. Exact (it
+    ends on the optimum's active set and solves its KKT system), tested against
+    CasADi's solvers to 1e-9.
+any CasADi ``conic`` plugin of this build
+    ``"daqp"``, ``"qrqp"``, ``"osqp"``, ``"qpoases"``, ``"hpipm"``,
+    ``"proxqp"``, ``"highs"``, ... on the same QP, built symbolically from the
+    robot's CasADi functions (the reference the benchmark compares against).
+
+``method`` may instead name a CasADi ``nlpsol`` plugin (``"sqpmethod"``,
+``"ipopt"``, ...): the same problem as a nonlinear programme, solved from the
+warm start. An SQP method's subproblem solver is its ``"qpsol"`` option.
+
+``solver_options`` is passed through to the CasADi plugin, merged over the
+library's defaults (which silence the solver's printing and set tolerances
+tight enough for the answers of all solvers to agree to 1e-6), nested
+dictionaries key by key.
+
+**Status.** Whatever the solver, :attr:`MPCSolution.status
+<mentaltrack.controllers.MPCSolution.status>` is one of
+:data:`~mentaltrack.controllers.MPC_STATUSES`: ``"solved"``; ``"iteration_limit"`` (stopped at
+``max_iter`` or the solver's own limit); ``"infeasible"`` (no plan meets every
+limit, e.g. a joint already beyond its stop); ``"rejected"`` (the solver
+reported success but its answer is not finite or breaks a limit by more than
+1e-6); ``"failed"`` (any other failure the solver reported); ``"error"`` (the
+solver raised). ``MPCSolution.solver_status`` keeps the solver's own words.
+A failure never raises: :meth:`GazeMPC.command` returns a safe,
+limit-respecting fallback command with ``ok=False``.
+
+Every solver is built once per configuration (cached at module level) and
+warm-started from the previous plan and multipliers, shifted by one step; the
+warm start travels in :class:`MPCSolution.warm` (no hidden state).
 """
 
 from __future__ import annotations
 
+import copy
 import functools
+import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from mentaltrack.controllers.servo import GazeServo
-from mentaltrack.dynamics import PAN, TURRET, RobotModel, RobotParams
+from mentaltrack.dynamics import (
+    PAN,
+    PX,
+    PY,
+    THETA,
+    TURRET,
+    RobotModel,
+    RobotParams,
+    base_displacement,
+    wrap_angle,
+)
 from mentaltrack.dynamics._validation import (
     check_array,
     check_int,
@@ -58,40 +98,71 @@ from mentaltrack.dynamics._validation import (
     frozen_array,
 )
 
-__all__ = ["GazeMPC", "MPCSolution", "MPCWarmStart", "MPC_METHODS", "QP_SOLVERS"]
+__all__ = [
+    "GazeMPC",
+    "MPCSolution",
+    "MPCWarmStart",
+    "MPC_STATUSES",
+    "OWN_QP_SOLVER",
+    "CASADI_QP_SOLVERS",
+]
 
-#: Optimisation methods of :class:`GazeMPC`.
-MPC_METHODS: tuple[str, ...] = ("qp", "sqpmethod", "ipopt")
-#: CasADi ``conic`` plugins accepted by ``method="qp"``.
-QP_SOLVERS: tuple[str, ...] = ("daqp", "qrqp")
+#: The library's own QP solver (``qp_solver`` of :class:`GazeMPC`): dense dual active set.
+OWN_QP_SOLVER = "goldfarb_idnani"
+#: CasADi ``conic`` plugins whose default options :class:`GazeMPC` sets (silent output,
+#: tolerances for 1e-6 agreement, warm start); any other plugin is accepted as it is.
+CASADI_QP_SOLVERS: tuple[str, ...] = (
+    "daqp", "qrqp", "osqp", "qpoases", "hpipm", "proxqp", "highs",
+)
+#: Values of :attr:`MPCSolution.status`, whatever the solver (see the module docstring).
+MPC_STATUSES: tuple[str, ...] = (
+    "solved", "iteration_limit", "infeasible", "rejected", "failed", "error",
+)
 
-#: Rate limit given to the internal model's joints: the real limits are
-#: constraints of the problem, so the model's own clipping must never act.
-_FREE_RATE = 1e9
 #: Tolerance on limits when checking a solver's answer, rad or rad/s.
 _FEAS_TOL = 1e-6
-
-
+#: Largest violation of a constraint the active-set method leaves, rad or rad/s.
+_QP_TOL = 1e-10
+#: A multiplier of a warm start larger than this in magnitude marks its constraint active.
+_ACTIVE_LAM = 1e-10
+#: CasADi's unified return status -> the vocabulary of :data:`MPC_STATUSES`.
+_UNIFIED = {
+    "SOLVER_RET_SUCCESS": "solved",
+    "SOLVER_RET_LIMITED": "iteration_limit",
+    "SOLVER_RET_INFEASIBLE": "infeasible",
+}
+#: Numeric return codes the unified status leaves unknown: DAQP's exit flags and
+#: HPIPM's status (``(plugin, code)`` -> vocabulary).
+_CODES = {
+    ("daqp", "-1"): "infeasible",
+    ("daqp", "-4"): "iteration_limit",
+    ("hpipm", "1"): "iteration_limit",
+}
 
 
 @dataclass(frozen=True, eq=False)
 class MPCWarmStart:
-    """Warm start of :meth:`GazeMPC.command`: a plan and the solver's multipliers.
+    """Warm start of :meth:`GazeMPC.command`: a plan and the multipliers of its limits.
+
+    Every solver of :class:`GazeMPC` makes and takes the same warm start, in
+    CasADi's sign convention (positive at an upper limit, negative at a lower
+    one, zero for a limit not in force).
 
     Parameters
     ----------
     plan : array_like, shape (H, 2)
         Turret and pan rates over the horizon, rad/s (step 0 first).
     lam_x : array_like, shape (2 H,)
-        Multipliers of the rate bounds, in the solver's variable order
-        ``(turret_0, pan_0, turret_1, ...)``.
+        Multipliers of the rate limits, in the order ``(turret_0, pan_0,
+        turret_1, ...)``.
     lam_a : array_like, shape (n_con,)
-        Multipliers of the joint-angle constraints.
+        Multipliers of the joint-angle limits: for each step, one per joint
+        with a finite limit (turret, then pan).
     """
 
-    plan: Any
-    lam_x: Any
-    lam_a: Any
+    plan: np.ndarray
+    lam_x: np.ndarray
+    lam_a: np.ndarray
 
     def __post_init__(self) -> None:
         plan = check_array("plan", self.plan, last=(2,), ndim=2)
@@ -115,10 +186,10 @@ class MPCWarmStart:
         MPCWarmStart
             Plan and multipliers shifted by one step, the last step repeated.
         """
-        plan = np.concatenate([self.plan[1:], self.plan[-1:]])
-        lam_x = np.concatenate([self.lam_x[2:], self.lam_x[-2:]])
-        lam_a = _shift(self.lam_a, self.lam_a.shape[0] // self.horizon)
-        return _unchecked_warm(plan, lam_x, lam_a)
+        per_step = self.lam_a.shape[0] // self.horizon
+        return MPCWarmStart(
+            _shift(self.plan, 1), _shift(self.lam_x, 2), _shift(self.lam_a, per_step)
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,14 +212,21 @@ class MPCSolution:
     cost : float
         Value of the cost (see :class:`GazeMPC`) of ``plan``, dimensionless.
     ok : bool
-        Whether the solver succeeded; ``False`` means ``joint_rates`` is the
-        fallback command.
+        Whether the solver succeeded (``status == "solved"``); ``False`` means
+        ``joint_rates`` is the fallback command.
     status : str
-        The solver's return status.
+        One of :data:`MPC_STATUSES`, whatever the solver: ``"solved"``,
+        ``"iteration_limit"``, ``"infeasible"``, ``"rejected"``, ``"failed"``
+        or ``"error"`` (see the module docstring).
+    solver_status : str
+        The solver's own return status (or the exception's last line), for
+        diagnosis.
     iterations : int
-        Solver iterations (-1 when the solver does not count them).
+        Solver iterations (-1 when the solver does not count them); for
+        ``"goldfarb_idnani"``, the changes of the active set.
     warm : MPCWarmStart
-        Warm start for the *next* step (this plan shifted by one step).
+        Warm start for the *next* step (this plan and its multipliers shifted
+        by one step).
     """
 
     joint_rates: np.ndarray
@@ -158,14 +236,341 @@ class MPCSolution:
     cost: float
     ok: bool
     status: str
+    solver_status: str
     iterations: int
     warm: MPCWarmStart
 
 
-# --------------------------------------------------------------------- building
+@dataclass(frozen=True, eq=False)
+class _Answer:
+    """What a solver returns to :meth:`GazeMPC.command` (before the limit checks)."""
+
+    w: np.ndarray  # (2 H,) rates, turret and pan interleaved
+    lam_x: np.ndarray  # (2 H,)
+    lam_a: np.ndarray  # (n_con,)
+    bearing: np.ndarray  # (H,) target bearing along w, not wrapped
+    status: str  # one of MPC_STATUSES
+    solver_status: str
+    iterations: int
+
+
+# ----------------------------------------------------------- the problem's layout
+def _limited_joints(params: RobotParams) -> list[tuple[int, int]]:
+    """``(state index, row of joint_limits)`` of the joints with a finite limit."""
+    lim = params.joint_limits
+    return [(j, k) for j, k in ((TURRET, 0), (PAN, 1)) if np.isfinite(lim[k]).any()]
+
+
+def _head_still_bearing(
+    params: RobotParams, target_xy: np.ndarray, x: np.ndarray, u_m: np.ndarray,
+    steps: np.ndarray,
+) -> np.ndarray:
+    """The target's bearing after each of the steps ``0, 1, ..., H - 1`` of ``u_m``, head still.
+
+    The base's path under the constant locomotion ``u_m`` (within its limits),
+    by the exact chord of each step (:func:`mentaltrack.dynamics.base_displacement`,
+    the step of :meth:`RobotModel.f <mentaltrack.dynamics.RobotModel.f>`), and
+    the bearing of :meth:`RobotModel.g <mentaltrack.dynamics.RobotModel.g>`
+    along it, rad; shape (H,), not wrapped. Points of the plane are complex numbers:
+    the chord :math:`d` of a step taken at heading :math:`\theta_k` moves the
+    base by :math:`e^{i\\theta_k} d`.
+    """
+    dx, dy, dth = base_displacement(float(u_m[0]), float(u_m[1]), params.dt)
+    heading = x[THETA] + dth * steps  # at the start of each step
+    base = complex(x[PX], x[PY]) + np.cumsum(np.exp(1j * heading) * complex(dx, dy))
+    gaze = heading + (dth + x[TURRET] + x[PAN])  # after each step
+    to_target = complex(target_xy[0], target_xy[1]) - base
+    return gaze - np.arctan2(to_target.imag, to_target.real)
+
+
+# ----------------------------------------------------- the condensed QP (NumPy)
+@dataclass(frozen=True, eq=False)
+class _GazeQP:
+    """The gaze QP of one configuration: everything that does not change between steps.
+
+    The decision vector ``w`` (shape (2 H,)) holds the turret and pan rates,
+    interleaved. Its limits are the rows of ``C`` (shape (2 H + n_con, 2 H)):
+    first the rate limits (the identity), then, step by step, the angle of
+    each joint with a finite limit (CasADi's order of ``lam_x`` and
+    ``lam_a``); at state ``x``, ``lo - shift(x) <= C w <= hi - shift(x)``, with
+    ``shift`` the joint's present angle on a joint row (0 on a rate row).
+
+    The *condensed* problem is over the free rates ``w[cols]`` (all of them;
+    only the pan's in stage 1, where the turret rate is 0) and the rows
+    ``rows`` of ``C`` that involve them: with the bearings ``b = c + G w[cols]``
+    after each step, its unconstrained optimum is ``K c + k psi_0`` and
+    ``QiCt``, ``M`` are ``Q^-1 C_r'`` and ``C_r Q^-1 C_r'`` for the reduced rows
+    ``C_r = C[rows][:, cols]``. Built by :meth:`build`.
+    """
+
+    ubx: np.ndarray  # (2 H,) rate limits of w (turret 0 in stage 1)
+    C: np.ndarray  # (2 H + n_con, 2 H) limit rows
+    lo: np.ndarray  # (2 H + n_con,) their lower bounds with the joints at 0
+    hi: np.ndarray  # (2 H + n_con,) their upper bounds with the joints at 0
+    joints: np.ndarray  # (n_con,) state index of the joint of each joint row
+    cols: np.ndarray  # (n,) the free rates
+    rows: np.ndarray  # (m,) the rows of C that involve them
+    const: np.ndarray  # the other rows (a stage-1 turret stop: met or infeasible)
+    Cr: np.ndarray  # (m, n) C[rows][:, cols]
+    fixed: np.ndarray  # (2 H - n,) the rates fixed to 0 (the turret's, in stage 1)
+    G: np.ndarray  # (H, n) bearing change after each step per unit free rate
+    K: np.ndarray  # (n, H) unconstrained optimum = K @ c + k * psi_0
+    k: np.ndarray  # (n,)
+    QiCt: np.ndarray  # (n, m)
+    M: np.ndarray  # (m, m)
+    fixed_grad_w: np.ndarray  # (2 H - n, n) gradient of the cost on the fixed rates:
+    fixed_grad_c: np.ndarray  # (2 H - n, H)   fixed_grad_w @ w[cols] + fixed_grad_c @ c
+    steps: np.ndarray  # (H,) 0, 1, ..., H - 1
+
+    @classmethod
+    def build(
+        cls, params: RobotParams, horizon: int, weights: tuple[float, float, float, float],
+        body_rotation: bool,
+    ) -> _GazeQP:
+        """Condense the QP of one configuration (see ``docs/derivations/mpc.md``).
+
+        Parameters
+        ----------
+        params : RobotParams
+            Step, rate and angle limits.
+        horizon : int
+            ``H``.
+        weights : tuple of float
+            ``(q_b, q_c, r_t, r_p)`` (``q_c`` already 0 in stage 1).
+        body_rotation : bool
+            Whether the turret is free.
+        """
+        H, dt = horizon, params.dt
+        qb, qc, rt, rp = weights
+        S = dt * np.tril(np.ones((H, H)))  # row k sums the rates of steps 0..k
+        T = np.zeros((H, 2 * H))
+        P = np.zeros((H, 2 * H))
+        T[np.arange(H), 0::2] = np.eye(H)
+        P[np.arange(H), 1::2] = np.eye(H)
+        bearing, turret, pan = S @ (T + P), S @ T, S @ P  # changes after each step
+        hess = 2.0 * (qb * bearing.T @ bearing + qc * pan.T @ pan + rt * T.T @ T + rp * P.T @ P)
+        ubx = np.tile([float(params.turret_rate_max) if body_rotation else 0.0,
+                       float(params.pan_rate_max)], H)
+        lim = params.joint_limits
+        joints = _limited_joints(params)
+        C = [np.eye(2 * H)] + [
+            (turret if j == TURRET else pan)[step][None, :]
+            for step in range(H) for j, _ in joints
+        ]
+        lo = np.concatenate([-ubx, [lim[row, 0] for _ in range(H) for _, row in joints]])
+        hi = np.concatenate([ubx, [lim[row, 1] for _ in range(H) for _, row in joints]])
+        C = np.vstack(C)
+        cols = np.arange(2 * H) if body_rotation else np.arange(1, 2 * H, 2)
+        fixed = np.setdiff1d(np.arange(2 * H), cols)
+        rows = np.flatnonzero(np.abs(C[:, cols]).sum(axis=1) > 0.0)
+        Qinv = np.linalg.inv(hess[np.ix_(cols, cols)])
+        G = bearing[:, cols]
+        Cr = C[np.ix_(rows, cols)]
+        QiCt = Qinv @ Cr.T
+        return cls(
+            ubx=ubx, C=C, lo=lo, hi=hi,
+            joints=np.array([j for _ in range(H) for j, _ in joints], dtype=int),
+            cols=cols, rows=rows, const=np.setdiff1d(np.arange(C.shape[0]), rows), Cr=Cr,
+            fixed=fixed, G=G,
+            K=-Qinv @ (2.0 * qb * G.T),
+            k=-Qinv @ (2.0 * qc * pan[:, cols].T @ np.ones(H)),
+            QiCt=QiCt, M=Cr @ QiCt,
+            fixed_grad_w=hess[np.ix_(fixed, cols)],
+            fixed_grad_c=2.0 * qb * bearing[:, fixed].T,
+            steps=np.arange(H),
+        )
+
+    def bounds(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of ``C w`` at state ``x``, shape (2 H + n_con,) each."""
+        n = self.ubx.shape[0]
+        shift = np.concatenate([np.zeros(n), x[self.joints]])
+        return self.lo - shift, self.hi - shift
+
+    def solve(
+        self, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray,
+        warm: MPCWarmStart | None, max_iter: int,
+    ) -> _Answer:
+        """The optimum for the linearised bearings ``c`` (shape (H,)) within ``lo``, ``hi``."""
+        n = self.ubx.shape[0]
+        w_unc = self.K @ c + self.k * x[PAN]
+        lam = np.zeros(self.C.shape[0])
+        guess = np.zeros(self.rows.shape[0])
+        if warm is not None and warm.lam_a.shape == (self.C.shape[0] - n,):
+            guess = np.concatenate([warm.lam_x, warm.lam_a])[self.rows]
+        const = self.const  # a row no free rate enters is met, or nothing is
+        if const.size and ((lo[const] > _QP_TOL) | (hi[const] < -_QP_TOL)).any():
+            free, lam_r, status, iterations = w_unc, np.zeros_like(guess), "infeasible", 0
+        else:
+            free, lam_r, status, iterations = _dual_active_set(
+                w_unc, self.Cr, lo[self.rows], hi[self.rows],
+                self.QiCt, self.M, guess, max_iter,
+            )
+        w = np.zeros(n)
+        w[self.cols] = free
+        lam[self.rows] = lam_r
+        if self.fixed.size:  # a rate fixed to 0 carries its whole gradient: lam = -dJ/dw
+            lam[self.fixed] = -(self.fixed_grad_w @ free + self.fixed_grad_c @ c)
+        return _Answer(w, lam[:n], lam[n:], c + self.G @ free, status, status, iterations)
+
+
+def _dual_active_set(
+    w_unc: np.ndarray, C: np.ndarray, lo: np.ndarray, hi: np.ndarray, QiCt: np.ndarray,
+    M: np.ndarray, guess: np.ndarray, max_iter: int,
+) -> tuple[np.ndarray, np.ndarray, str, int]:
+    """Goldfarb--Idnani dual active-set method for ``min w'Qw/2 + g'w, lo <= C w <= hi``.
+
+    Parameters
+    ----------
+    w_unc : numpy.ndarray, shape (n,)
+        The unconstrained minimiser ``-Q^-1 g``.
+    C : numpy.ndarray, shape (m, n)
+        Constraint rows.
+    lo, hi : numpy.ndarray, shape (m,)
+        Their bounds (``-inf``/``inf`` allowed; ``lo < hi``).
+    QiCt, M : numpy.ndarray, shapes (n, m) and (m, m)
+        ``Q^-1 C'`` and ``C Q^-1 C'``, computed once.
+    guess : numpy.ndarray, shape (m,)
+        Multipliers of a previous solution (CasADi's signs): the constraints
+        with a nonzero one start active.
+    max_iter : int
+        Largest number of changes of the active set.
+
+    Returns
+    -------
+    w : numpy.ndarray, shape (n,)
+        The minimiser.
+    lam : numpy.ndarray, shape (m,)
+        Its multipliers, positive at an upper bound, negative at a lower one.
+    status : str
+        ``"solved"``, ``"infeasible"`` or ``"iteration_limit"``.
+    iterations : int
+        Changes of the active set made.
+
+    Notes
+    -----
+    In Goldfarb and Idnani's convention a constraint ``i`` on side ``s`` (+1
+    upper, -1 lower) reads :math:`n_i^\\top w \\ge b_i` with :math:`n_i = -s\\,c_i`,
+    :math:`b_i = -s \\cdot` bound, and the optimum satisfies :math:`Q w + g =
+    \\sum_i u_i n_i`, :math:`u \\ge 0` (so CasADi's multiplier is :math:`s\\,u_i`).
+    On an active set :math:`A` the minimiser is :math:`w = w_{unc} + Q^{-1} N_A
+    u_A` with :math:`N_A^\\top Q^{-1} N_A\\, u_A = b_A - N_A^\\top w_{unc}`; the
+    entries of :math:`N_A^\\top Q^{-1} N_A` are those of ``M`` times the sides'
+    signs, so no step factorises more than the active set. Each step takes the
+    most violated constraint :math:`p` and the directions :math:`r =
+    (N_A^\\top Q^{-1} N_A)^{-1} N_A^\\top Q^{-1} n_p` (dual) and :math:`z = Q^{-1}
+    (n_p - N_A r)` (primal, which keeps the active constraints); the step
+    length is the smaller of the one that meets :math:`p`'s bound,
+    :math:`-(n_p^\\top w - b_p) / z^\\top n_p`, and the one at which a
+    multiplier :math:`u_a - t\\,r_a` of :math:`A` reaches 0. The first adds
+    :math:`p` to :math:`A`; the second drops that constraint and tries
+    :math:`p` again. A violated :math:`p` that no step can reach (:math:`z = 0`
+    and no :math:`r_a > 0`) proves the problem infeasible. The guess is first
+    reduced to an active set with nonnegative multipliers (a dual feasible
+    start), and the final active set's KKT system is solved once more, in
+    index order, so that the answer depends on the active set only.
+    """
+    m = C.shape[0]
+    iterations = 0
+    active = [int(i) for i in np.flatnonzero(np.abs(guess) > _ACTIVE_LAM)]
+    sides = [1.0 if guess[i] > 0 else -1.0 for i in active]
+
+    def on_active_set(idx: list[int], sg: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        """Minimiser and multipliers with the constraints ``idx`` held at their bounds."""
+        a, s = np.array(idx, dtype=int), np.array(sg)
+        bound = np.where(s > 0, hi[a], lo[a])
+        Maa = M[np.ix_(a, a)] * np.outer(s, s)
+        u = np.linalg.solve(Maa, s * (C[a] @ w_unc - bound))
+        return w_unc - QiCt[:, a] @ (s * u), u
+
+    # a dual feasible start: the guess with its negative multipliers dropped
+    w, u = w_unc, np.zeros(0)
+    while active:
+        try:
+            w, u = on_active_set(active, sides)
+        except np.linalg.LinAlgError:  # a dependent guess: start cold
+            active, sides, w, u = [], [], w_unc, np.zeros(0)
+            break
+        if (u >= 0.0).all():
+            break
+        drop = int(np.argmin(u))
+        del active[drop], sides[drop]
+        iterations += 1
+        w, u = w_unc, np.zeros(0)
+    u = list(u)
+    while True:
+        Cw = C @ w
+        excess = np.maximum(Cw - hi, lo - Cw)
+        if active:
+            excess[active] = -np.inf
+        p = int(np.argmax(excess))
+        if excess[p] <= _QP_TOL:
+            break
+        sp = 1.0 if Cw[p] > hi[p] else -1.0
+        bound_p = hi[p] if sp > 0 else lo[p]
+        u_p = 0.0
+        while True:  # add p, dropping the constraints that block it
+            if iterations >= max_iter:
+                return w, _signed(m, active, sides, u), "iteration_limit", iterations
+            iterations += 1
+            if active:
+                a, s = np.array(active), np.array(sides)
+                Maa = M[np.ix_(a, a)] * np.outer(s, s)
+                Map = M[a, p] * s * sp
+                r = np.linalg.solve(Maa, Map)
+                z = QiCt[:, a] @ (s * r) - sp * QiCt[:, p]
+                zn = M[p, p] - Map @ r
+            else:
+                r, z, zn = np.zeros(0), -sp * QiCt[:, p], M[p, p]
+            blocking = np.flatnonzero(r > 1e-12)
+            t_dual, drop = math.inf, -1
+            if blocking.size:
+                ratios = np.array(u)[blocking] / r[blocking]
+                drop = int(blocking[np.argmin(ratios)])
+                t_dual = float(ratios.min())
+            full = zn > 1e-12 * M[p, p]
+            t_primal = sp * (C[p] @ w - bound_p) / zn if full else math.inf
+            if math.isinf(t_primal) and math.isinf(t_dual):
+                return w, _signed(m, active, sides, u), "infeasible", iterations
+            t = min(t_primal, t_dual)
+            if full:
+                w = w + t * z
+            u = [ui - t * ri for ui, ri in zip(u, r, strict=True)]
+            u_p += t
+            if t_primal <= t_dual:
+                active.append(p)
+                sides.append(sp)
+                u.append(u_p)
+                break
+            del active[drop], sides[drop], u[drop]
+    if active:  # the KKT system of the final active set, in index order
+        order = np.argsort(active)
+        active = [active[i] for i in order]
+        sides = [sides[i] for i in order]
+        w, u_arr = on_active_set(active, sides)
+        u = list(np.maximum(u_arr, 0.0))
+    return w, _signed(m, active, sides, u), "solved", iterations
+
+
+def _signed(m: int, active: list[int], sides: list[float], u: list[float]) -> np.ndarray:
+    """Multipliers of all ``m`` constraints in CasADi's signs (0 when inactive)."""
+    lam = np.zeros(m)
+    if active:
+        lam[np.array(active)] = np.array(sides) * np.array(u, dtype=float)
+    return lam
+
+
+@functools.lru_cache(maxsize=64)
+def _gaze_qp(
+    params: RobotParams, horizon: int, weights: tuple[float, float, float, float],
+    body_rotation: bool,
+) -> _GazeQP:
+    return _GazeQP.build(params, horizon, weights, body_rotation)
+
+
+# --------------------------------------------------------- the CasADi reference
 @dataclass(frozen=True)
 class _Key:
-    """Everything a built solver depends on (hashable, for the module cache)."""
+    """Everything a CasADi solver depends on (hashable, for the module cache)."""
 
     params: RobotParams
     target_xy: tuple[float, float]
@@ -174,26 +579,21 @@ class _Key:
     method: str
     qp_solver: str
     max_iter: int | None
+    options: str  # solver_options as canonical JSON
 
 
-def _unchecked_warm(plan: np.ndarray, lam_x: np.ndarray, lam_a: np.ndarray) -> MPCWarmStart:
-    """An :class:`MPCWarmStart` from arrays already checked (the inner loop)."""
-    warm = object.__new__(MPCWarmStart)
-    for name, value in (("plan", plan), ("lam_x", lam_x), ("lam_a", lam_a)):
-        value = np.array(value, dtype=float)
-        value.setflags(write=False)
-        object.__setattr__(warm, name, value)
-    return warm
-
-
-class _Built:
+class _CasadiSolver:
     """CasADi objects for one configuration (never modified after construction).
 
-    For ``method="qp"`` one CasADi function maps the packed vector
-    ``z = (x0, u_m, sqrt_weights, w0, lam_x0, lam_a0, rate_bounds)`` to the QP's
-    data and the target bearings along the warm-start plan, so that NumPy
-    arrays are converted to CasADi once per step; the QP data go to the
-    ``conic`` function as CasADi matrices.
+    The problem is built from the robot's own CasADi functions without
+    saturation (:meth:`RobotModel.casadi_functions
+    <mentaltrack.dynamics.RobotModel.casadi_functions>`, ``saturate=False``):
+    the rates and joint angles are limited by constraints instead. For
+    ``method="qp"`` one CasADi function maps the packed vector ``z = (x0, u_m,
+    sqrt_weights, w0, lam_x0, lam_a0, rate_bounds)`` to the QP's data (its
+    Gauss--Newton model at the warm start ``w0``, exact here) and the target
+    bearings along ``w0``, so that NumPy arrays are converted to CasADi once
+    per step; the QP data go to the ``conic`` function as CasADi matrices.
     """
 
     def __init__(self, key: _Key) -> None:
@@ -201,30 +601,21 @@ class _Built:
 
         p = key.params
         H = key.horizon
-        inf = math.inf
-        free = p.replace(
-            turret_rate_max=_FREE_RATE,
-            pan_rate_max=_FREE_RATE,
-            tilt_rate_max=_FREE_RATE,
-            turret_limits=(-inf, inf),
-            pan_limits=(-inf, inf),
-            tilt_limits=(-inf, inf),
-        )
-        inner = RobotModel(free, np.array([key.target_xy]), key.landmark_height)
+        inner = RobotModel(p, np.array([key.target_xy]), key.landmark_height)
+        f, g = inner.casadi_functions(name="gaze_mpc", saturate=False)
         n = 2 * H
         w = ca.SX.sym("w", n)
         x0 = ca.SX.sym("x0", 6)
-        u_m = ca.SX.sym("u_m", 2)
+        u_m = ca.SX.sym("u_m", 2)  # within its limits (clipped by the caller)
         sw = ca.SX.sym("sqrt_weights", 4)  # bearing, centering, turret rate, pan rate
         P = ca.vertcat(x0, u_m, sw)
         lim = p.joint_limits
-        # joints with a finite limit are constrained at every step
-        rows = [(j, k) for j, k in ((TURRET, 0), (PAN, 1)) if np.isfinite(lim[k]).any()]
+        rows = _limited_joints(p)
         x = x0
         res, bear, con = [], [], []
         for k in range(H):
-            x = inner.f(x, ca.vertcat(u_m, w[2 * k], w[2 * k + 1], 0.0))
-            b = inner.g(x)[0]
+            x = f(x, ca.vertcat(u_m, w[2 * k], w[2 * k + 1], 0.0))
+            b = g(x)[0]
             bear.append(b)
             res += [sw[0] * b, sw[1] * x[PAN], sw[2] * w[2 * k], sw[3] * w[2 * k + 1]]
             con += [x[j] for j, _ in rows]
@@ -233,12 +624,12 @@ class _Built:
         c = ca.vertcat(*con) if con else ca.SX(0, 1)
         self.n = n
         self.n_con = int(c.shape[0])
-        self.per_step = len(rows)
-        self.horizon = H
         self.dt = p.dt
         self.method = key.method
+        self.plugin = key.qp_solver if key.method == "qp" else key.method
         self.lbg = np.array([lim[k, 0] for _, k in rows] * H, dtype=float)
         self.ubg = np.array([lim[k, 1] for _, k in rows] * H, dtype=float)
+        user = json.loads(key.options)
         if key.method == "qp":
             lin = ca.Function(
                 "mpc_lin", [P, w], [r, ca.jacobian(r, w), c, ca.jacobian(c, w), bearings]
@@ -251,10 +642,10 @@ class _Built:
             ubx = z[i + 2 * n + self.n_con :]
             r0, J, c0, A, b0 = lin(Pm, w0)
             Hm = ca.densify(2.0 * ca.mtimes(J.T, J))
-            g = 2.0 * ca.mtimes(J.T, r0) - ca.mtimes(Hm, w0)
+            g0 = 2.0 * ca.mtimes(J.T, r0) - ca.mtimes(Hm, w0)
             offset = c0 - ca.mtimes(A, w0)
             outs = {
-                "h": Hm, "g": g, "a": A, "lba": ca.DM(self.lbg) - offset,
+                "h": Hm, "g": g0, "a": A, "lba": ca.DM(self.lbg) - offset,
                 "uba": ca.DM(self.ubg) - offset, "lbx": -ubx, "ubx": ubx, "x0": w0,
                 "lam_x0": lam_x0, "lam_a0": lam_a0,
             }
@@ -262,57 +653,93 @@ class _Built:
             self.prep = ca.Function(
                 "mpc_qp_data", [z], [*outs.values(), b0], ["z"], [*outs, "bearings"]
             )
+            opts = _merge(_conic_defaults(key.qp_solver, key.max_iter, n, self.n_con), user)
             self.solver = ca.conic(
-                "mpc_qp", key.qp_solver, {"h": Hm.sparsity(), "a": A.sparsity()},
-                _conic_options(key.qp_solver, key.max_iter),
+                "mpc_qp", key.qp_solver, {"h": Hm.sparsity(), "a": A.sparsity()}, opts
             )
         else:
             self.prep = ca.Function("mpc_bearings", [P, w], [bearings], ["p", "w"], ["bearings"])
             nlp = {"x": w, "p": P, "f": ca.sumsqr(r), "g": c}
-            self.solver = ca.nlpsol(
-                "mpc_nlp", key.method, nlp, _nlp_options(key.method, key.max_iter)
-            )
+            opts = _merge(_nlp_defaults(key.method, key.max_iter), user)
+            self.solver = ca.nlpsol("mpc_nlp", key.method, nlp, opts)
 
     def solve(
         self, pvec: np.ndarray, w0: np.ndarray, lam_x: np.ndarray, lam_a: np.ndarray,
         ubx: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        """Solve once: (rates w, lam_x, lam_a, target bearings along w, solver stats)."""
+    ) -> _Answer:
+        """Solve once from the warm start ``(w0, lam_x, lam_a)``."""
         if self.method == "qp":
             d = self.prep(np.concatenate([pvec, w0, lam_x, lam_a, ubx]))
             sol = self.solver.call(dict(zip(self.qp_names, d[:-1], strict=True)))
-            stats = self.solver.stats()
             w = np.array(sol["x"].nonzeros())
             dw = (w - w0).reshape(-1, 2).sum(axis=1)
             # the bearing is affine in the rates: b(w) = b(w0) + dt * cumsum(gaze rate change)
             b = np.array(d[-1].nonzeros()) + self.dt * np.cumsum(dw)
             lam = np.array(sol["lam_x"].nonzeros()), np.array(sol["lam_a"].nonzeros())
-            return w, lam[0], lam[1], b, stats
-        sol = self.solver(
-            x0=w0, p=pvec, lbx=-ubx, ubx=ubx, lbg=self.lbg, ubg=self.ubg,
-            lam_x0=lam_x, lam_g0=lam_a,
-        )
+        else:
+            sol = self.solver(
+                x0=w0, p=pvec, lbx=-ubx, ubx=ubx, lbg=self.lbg, ubg=self.ubg,
+                lam_x0=lam_x, lam_g0=lam_a,
+            )
+            w = np.array(sol["x"].nonzeros())
+            b = np.array(self.prep(pvec, w).nonzeros())
+            lam = np.array(sol["lam_x"].nonzeros()), np.array(sol["lam_g"].nonzeros())
         stats = self.solver.stats()
-        w = np.array(sol["x"].nonzeros())
-        b = np.array(self.prep(pvec, w).nonzeros())
-        return (w, np.array(sol["lam_x"].nonzeros()), np.array(sol["lam_g"].nonzeros()), b,
-                stats)
+        raw = str(stats.get("return_status", ""))
+        return _Answer(w, lam[0], lam[1], b, _status(self.plugin, stats), raw,
+                       int(stats.get("iter_count", -1)))
 
 
-def _conic_options(name: str, max_iter: int | None) -> dict:
-    if name == "daqp":
-        opts: dict = {"error_on_fail": False}
-        if max_iter is not None:
-            opts["daqp"] = {"iter_limit": max_iter}
-        return opts
-    opts = {"error_on_fail": False, "print_iter": False, "print_header": False,
-            "print_info": False}
-    if max_iter is not None:
-        opts["max_iter"] = max_iter
-    return opts
+def _status(plugin: str, stats: Mapping[str, Any]) -> str:
+    """A CasADi solver's statistics in the vocabulary of :data:`MPC_STATUSES`."""
+    if stats.get("success", False):
+        return "solved"
+    raw = str(stats.get("return_status", ""))
+    unified = _UNIFIED.get(str(stats.get("unified_return_status", "")))
+    if unified is not None:
+        return unified
+    if (plugin, raw) in _CODES:
+        return _CODES[plugin, raw]
+    # "primal infeasible", "Infeasible", "PROXQP_PRIMAL_INFEASIBLE", "..._Infeasible_..."
+    return "infeasible" if "infeasib" in raw.lower() else "failed"
 
 
-def _nlp_options(method: str, max_iter: int | None) -> dict:
+def _conic_defaults(name: str, max_iter: int | None, n: int, n_con: int) -> dict:
+    """The library's options of a CasADi ``conic`` plugin (silent, tight, warm-started)."""
+    quiet = {"print_iter": False, "print_header": False, "print_info": False}
+    tight = 1e-12
+    defaults: dict[str, dict] = {
+        "daqp": {},
+        "qrqp": quiet,
+        # (OSQP's polishing would sharpen the answer but prints even when not verbose)
+        "osqp": {"warm_start_primal": True, "warm_start_dual": True,
+                 "osqp": {"verbose": False, "eps_abs": tight, "eps_rel": tight,
+                          "polish": False, "max_iter": 100000}},
+        "qpoases": {"printLevel": "none"},
+        # HPIPM wants a multistage structure: one stage whose controls are all the rates
+        "hpipm": {"N": 1, "nx": [0, 0], "nu": [n, 0], "ng": [n_con, 0],
+                  "hpipm": {"mode": "robust", "iter_max": 200, "res_g_max": tight,
+                            "res_b_max": tight, "res_d_max": tight, "res_m_max": tight}},
+        "proxqp": {"proxqp": {"eps_abs": tight, "eps_rel": 0.0, "verbose": False}},
+        "highs": {"highs": {"output_flag": False, "qp_regularization_value": 0.0,
+                            "primal_feasibility_tolerance": 1e-10,
+                            "dual_feasibility_tolerance": 1e-10}},
+    }
+    limit = {
+        "daqp": {"daqp": {"iter_limit": max_iter}},
+        "qrqp": {"max_iter": max_iter},
+        "osqp": {"osqp": {"max_iter": max_iter}},
+        "qpoases": {"nWSR": max_iter},
+        "hpipm": {"hpipm": {"iter_max": max_iter}},
+        "proxqp": {"proxqp": {"max_iter": max_iter}},
+        "highs": {"highs": {"qp_iteration_limit": max_iter}},
+    }
+    opts = _merge({"error_on_fail": False}, defaults.get(name, {}))
+    return opts if max_iter is None else _merge(opts, limit[name])
+
+
+def _nlp_defaults(method: str, max_iter: int | None) -> dict:
+    """The library's options of a CasADi ``nlpsol`` plugin."""
     if method == "sqpmethod":
         opts: dict = {
             "error_on_fail": False, "qpsol": "qrqp",
@@ -324,16 +751,41 @@ def _nlp_options(method: str, max_iter: int | None) -> dict:
         if max_iter is not None:
             opts["max_iter"] = max_iter
         return opts
-    ipopt: dict = {"print_level": 0, "sb": "yes", "tol": 1e-12, "warm_start_init_point": "yes",
-                   "mu_strategy": "adaptive"}
-    if max_iter is not None:
-        ipopt["max_iter"] = max_iter
-    return {"error_on_fail": False, "print_time": False, "ipopt": ipopt}
+    if method == "ipopt":
+        ipopt: dict = {"print_level": 0, "sb": "yes", "tol": 1e-12,
+                       "warm_start_init_point": "yes", "mu_strategy": "adaptive"}
+        if max_iter is not None:
+            ipopt["max_iter"] = max_iter
+        return {"error_on_fail": False, "print_time": False, "ipopt": ipopt}
+    return {"error_on_fail": False, "print_time": False}
+
+
+#: Plugins whose iteration limit :class:`GazeMPC` knows how to set from ``max_iter``.
+_MAX_ITER_QP = frozenset(CASADI_QP_SOLVERS) | {OWN_QP_SOLVER}
+_MAX_ITER_NLP = frozenset({"sqpmethod", "ipopt"})
+
+
+def _merge(base: dict, extra: Mapping[str, Any]) -> dict:
+    """``base`` updated by ``extra``, nested dictionaries key by key (copies)."""
+    out = copy.deepcopy(base)
+    for k, v in extra.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
 
 
 @functools.lru_cache(maxsize=64)
-def _build(key: _Key) -> _Built:
-    return _Built(key)
+def _casadi_solver(key: _Key) -> _CasadiSolver:
+    return _CasadiSolver(key)
+
+
+def _shift(a: np.ndarray, per_step: int) -> np.ndarray:
+    """``a`` moved ``per_step`` entries earlier along its first axis, the last step repeated."""
+    if per_step == 0 or a.shape[0] == 0:
+        return a
+    return np.concatenate([a[per_step:], a[-per_step:]])
 
 
 # ------------------------------------------------------------------- controller
@@ -355,15 +807,33 @@ class GazeMPC:
         the head/body split cost. Ignored when the body does not serve the gaze.
     turret_rate_weight, pan_rate_weight : float
         Weights :math:`r_t, r_p` of the squared joint rates, (rad/s)^-2 (> 0).
-    method : {"qp", "sqpmethod", "ipopt"}
-        How the problem is solved (see the module docstring).
-    qp_solver : {"daqp", "qrqp"}
-        CasADi ``conic`` plugin used by ``method="qp"``: ``daqp`` (dual
-        active set, dense; the fastest here) or ``qrqp`` (CasADi's own active
-        set, sparse QR).
+    method : str
+        ``"qp"`` (default): the exact QP, solved by ``qp_solver``; or the name
+        of a CasADi ``nlpsol`` plugin of this build (``"sqpmethod"``,
+        ``"ipopt"``, ...) for the same problem as a nonlinear programme (see
+        the module docstring).
+    qp_solver : str
+        With ``method="qp"``: ``"goldfarb_idnani"`` (default,
+        :data:`OWN_QP_SOLVER`: the library's dense dual active-set method on the
+        condensed QP, NumPy) or the name of a CasADi ``conic`` plugin of this
+        build (``"daqp"``, ``"qrqp"``, ``"osqp"``, ``"qpoases"``, ``"hpipm"``,
+        ``"proxqp"``, ``"highs"``, ...). Must stay the default with another
+        ``method`` (an SQP method's subproblem solver is its ``"qpsol"`` option).
+    solver_options : mapping or None
+        Options of the CasADi plugin (``qp_solver``, or ``method`` when it is an
+        ``nlpsol``), merged over the library's defaults, nested dictionaries key
+        by key (e.g. ``{"osqp": {"eps_abs": 1e-9}}``); JSON-like values only
+        (numbers, strings, booleans, lists, dictionaries). Read at construction.
+        Not accepted by ``"goldfarb_idnani"``, which has no option but
+        ``max_iter``.
     max_iter : int or None
-        Iteration limit passed to the solver (>= 0; 0 forces a failure, which
-        is useful to test the fallback); ``None`` keeps the solver's default.
+        Iteration limit (>= 0) given to the solver (for ``"goldfarb_idnani"``,
+        the largest number of active-set changes; 0 with any limit in force
+        forces a failure, which tests the fallback); ``None`` keeps the solver's
+        default (``10 (n + m)`` active-set changes for ``"goldfarb_idnani"``, with
+        ``n`` rates and ``m`` constraint rows). Set through ``solver_options``
+        for plugins other than those of :data:`CASADI_QP_SOLVERS`,
+        ``"sqpmethod"`` and ``"ipopt"``.
     fallback_gain : float
         Gain of the proportional servo used as the fallback command, in (0, 1].
 
@@ -371,8 +841,8 @@ class GazeMPC:
     -----
     With decision variables :math:`w = (\\dot\\phi_k, \\dot\\psi_k)_{k=0}^{H-1}`
     (turret and pan rates; tilt rate 0), the locomotion :math:`u_m` held
-    constant and :math:`x_{k+1} = f(x_k, (u_m, \\dot\\phi_k, \\dot\\psi_k, 0))`
-    from :math:`x_0 = x`, the controller solves
+    constant (clipped to its limits) and :math:`x_{k+1} = f(x_k, (u_m,
+    \\dot\\phi_k, \\dot\\psi_k, 0))` from :math:`x_0 = x`, the controller solves
 
     .. math::
 
@@ -387,10 +857,12 @@ class GazeMPC:
 
     Because the base's trajectory does not depend on :math:`w` and
     :math:`b_t(x_k) = b_t^0(x_k) + dt \\sum_{i<k} (\\dot\\phi_i + \\dot\\psi_i)`,
-    every residual is affine in :math:`w`: the Gauss--Newton quadratic model is
-    exact and ``method="qp"`` reaches the optimum in one QP.
+    every residual is affine in :math:`w`: the problem is a QP with a constant
+    Hessian, and its Gauss--Newton model at the warm start is exact (the
+    bearing's wrap to :math:`[-\\pi, \\pi)` is taken at the warm start's plan,
+    by every solver alike).
 
-    **Fallback.** When the solver fails (status not successful, a non-finite
+    **Fallback.** When the solver fails (status not ``"solved"``, a non-finite
     answer, or an answer outside the limits by more than 1e-6) the command is
     the proportional servo :class:`~mentaltrack.controllers.GazeServo` on the
     target's predicted bearing, given to the turret when it serves the gaze and
@@ -406,10 +878,13 @@ class GazeMPC:
     turret_rate_weight: float = 1e-3
     pan_rate_weight: float = 1e-3
     method: str = "qp"
-    qp_solver: str = "daqp"
+    qp_solver: str = OWN_QP_SOLVER
+    solver_options: Mapping[str, Any] | None = None
     max_iter: int | None = None
     fallback_gain: float = 0.5
-    _limits: tuple = field(init=False, repr=False, compare=False)
+    _options_json: str = field(init=False, repr=False, compare=False)
+    _locomotion_max: np.ndarray = field(init=False, repr=False, compare=False)
+    _qps: tuple[_GazeQP, _GazeQP] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, RobotModel):
@@ -426,35 +901,105 @@ class GazeMPC:
         )
         for name in ("turret_rate_weight", "pan_rate_weight"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
-        for name, allowed in (("method", MPC_METHODS), ("qp_solver", QP_SOLVERS)):
-            value = getattr(self, name)
-            if not isinstance(value, str):
-                raise TypeError(f"{name} must be a str, got {value!r}")
-            if value not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        for name in ("method", "qp_solver"):
+            if not isinstance(getattr(self, name), str):
+                raise TypeError(f"{name} must be a str, got {getattr(self, name)!r}")
+        self._check_solver_names()
         if self.max_iter is not None:
             object.__setattr__(self, "max_iter", check_int("max_iter", self.max_iter, minimum=0))
+            plugin = self.qp_solver if self.method == "qp" else self.method
+            known = _MAX_ITER_QP if self.method == "qp" else _MAX_ITER_NLP
+            if plugin not in known:
+                raise ValueError(
+                    f"max_iter is not known for {plugin!r} (only for {sorted(known)});"
+                    f" set the plugin's own iteration option in solver_options, got"
+                    f" max_iter={self.max_iter!r}"
+                )
+            if plugin == "osqp" and self.max_iter < 1:
+                raise ValueError(f"max_iter must be >= 1 for osqp, got {self.max_iter}")
+        options = {} if self.solver_options is None else self.solver_options
+        if not isinstance(options, Mapping):
+            raise TypeError(
+                f"solver_options must be a mapping or None, got {type(options).__name__}"
+            )
+        if options and self._own_solver:
+            raise ValueError(
+                f"solver_options apply to CasADi solvers; {OWN_QP_SOLVER!r} takes none,"
+                f" got {dict(options)!r}"
+            )
+        try:
+            canonical = json.dumps(options, sort_keys=True)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(
+                f"solver_options must hold JSON-like values (numbers, strings, booleans,"
+                f" lists, dictionaries), got {options!r}"
+            ) from exc
+        object.__setattr__(self, "solver_options", copy.deepcopy(dict(options)))
+        object.__setattr__(self, "_options_json", canonical)
         object.__setattr__(
             self, "fallback_gain",
             check_interval("fallback_gain", self.fallback_gain, 0.0, 1.0, closed=(False, True)),
         )
         p = self.model.params
-        object.__setattr__(
-            self, "_limits",
-            (p.dt, float(p.turret_rate_max), float(p.pan_rate_max), p.joint_limits[:2].copy()),
-        )
+        object.__setattr__(self, "_locomotion_max", frozen_array([p.v_max, p.omega_max]))
+        qb, qc, rt, rp = self._weights
+        object.__setattr__(self, "_qps", (
+            _gaze_qp(p, self.horizon, (qb, 0.0, rt, rp), False),  # stage 1: no centering
+            _gaze_qp(p, self.horizon, (qb, qc, rt, rp), True),
+        ))
+
+    def _check_solver_names(self) -> None:
+        """Raise unless ``method`` and ``qp_solver`` name solvers this build has."""
+        if self.method == "qp":
+            if self.qp_solver == OWN_QP_SOLVER:
+                return
+            import casadi as ca
+
+            if not ca.has_conic(self.qp_solver):
+                raise ValueError(
+                    f"qp_solver must be {OWN_QP_SOLVER!r} or a CasADi conic plugin of this"
+                    f" build (e.g. {', '.join(CASADI_QP_SOLVERS)}), got {self.qp_solver!r}"
+                )
+            return
+        import casadi as ca
+
+        if not ca.has_nlpsol(self.method):
+            raise ValueError(
+                f"method must be 'qp' or a CasADi nlpsol plugin of this build (e.g."
+                f" 'sqpmethod', 'ipopt'), got {self.method!r}"
+            )
+        if self.qp_solver != OWN_QP_SOLVER:
+            raise ValueError(
+                f"qp_solver applies to method='qp' only (an SQP method's subproblem solver"
+                f" is its 'qpsol' option in solver_options), got qp_solver={self.qp_solver!r}"
+                f" with method={self.method!r}"
+            )
+
+    @property
+    def _own_solver(self) -> bool:
+        return self.method == "qp" and self.qp_solver == OWN_QP_SOLVER
 
     @property
     def dt(self) -> float:
         """Control period, s."""
         return self.model.params.dt
 
-    def _key(self, target: int) -> _Key:
+    @property
+    def _weights(self) -> tuple[float, float, float, float]:
+        return (self.bearing_weight, self.pan_centering_weight, self.turret_rate_weight,
+                self.pan_rate_weight)
+
+    def _qp(self, body_rotation: bool) -> _GazeQP:
+        """The problem's layout and condensed QP for one stage's abilities."""
+        return self._qps[body_rotation]
+
+    def _casadi(self, target: int) -> _CasadiSolver:
         xy = self.model.landmarks[target]
-        return _Key(
+        return _casadi_solver(_Key(
             self.model.params, (float(xy[0]), float(xy[1])), float(self.model.landmark_height),
-            self.horizon, self.method, self.qp_solver if self.method == "qp" else "", self.max_iter,
-        )
+            self.horizon, self.method, self.qp_solver if self.method == "qp" else "",
+            self.max_iter, self._options_json,
+        ))
 
     def build(self, target: int = 0) -> None:
         """Build (and cache) the solver for one target now rather than at the first command.
@@ -464,7 +1009,9 @@ class GazeMPC:
         target : int
             Index of the landmark to track.
         """
-        _build(self._key(self._check_target(target)))
+        t = self._check_target(target)
+        if not self._own_solver:  # the condensed QPs are built with the controller
+            self._casadi(t)
 
     def _check_target(self, target: Any) -> int:
         t = check_int("target", target, minimum=0)
@@ -478,7 +1025,7 @@ class GazeMPC:
         self,
         x: Any,
         target: int,
-        locomotion: Any = None,
+        efference_copy: Any = None,
         *,
         body_rotation: bool = True,
         warm: MPCWarmStart | None = None,
@@ -492,15 +1039,16 @@ class GazeMPC:
             :data:`mentaltrack.dynamics.STATE_NAMES`.
         target : int
             Index of the landmark to keep centred.
-        locomotion : array_like of shape (2,), or None
-            ``(v, omega)`` about to be executed (m/s, rad/s), held constant over
-            the horizon; ``None`` means none known (zero).
+        efference_copy : array_like of shape (2,), or None
+            The locomotion ``(v, omega)`` about to be executed (m/s, rad/s),
+            held constant over the horizon (clipped to its limits); ``None``
+            means none known (zero).
         body_rotation : bool
             Whether the turret serves the gaze (stages 2-3); when ``False`` its
             rate is fixed to 0 (stage 1).
         warm : MPCWarmStart or None
             Warm start, usually the previous solution's ``warm``; ``None``
-            starts from rest.
+            starts from rest. It changes the work, not the answer.
 
         Returns
         -------
@@ -510,11 +1058,12 @@ class GazeMPC:
         """
         x = check_array("x", x, last=(6,), ndim=1)
         t = self._check_target(target)
-        u_m = np.zeros(2) if locomotion is None else check_array(
-            "locomotion", locomotion, last=(2,), ndim=1
+        u_m = np.zeros(2) if efference_copy is None else check_array(
+            "efference_copy", efference_copy, last=(2,), ndim=1
         )
         if not isinstance(body_rotation, (bool, np.bool_)):
             raise TypeError(f"body_rotation must be a bool, got {body_rotation!r}")
+        body = bool(body_rotation)
         H = self.horizon
         if warm is not None:
             if not isinstance(warm, MPCWarmStart):
@@ -523,84 +1072,80 @@ class GazeMPC:
                 raise ValueError(
                     f"warm must have horizon {H}, got a plan of shape {warm.plan.shape}"
                 )
-        built = _build(self._key(t))
-        _, rt_max, rp_max, _ = self._limits
-        ubx = np.tile([rt_max if body_rotation else 0.0, rp_max], H)
-        sw = np.sqrt([
-            self.bearing_weight,
-            self.pan_centering_weight if body_rotation else 0.0,
-            self.turret_rate_weight,
-            self.pan_rate_weight,
-        ])
-        pvec = np.concatenate([x, u_m, sw])
-        if warm is not None and warm.lam_a.shape == (built.n_con,):
-            w0 = np.clip(warm.plan.ravel(), -ubx, ubx)
-            lam_x, lam_a = warm.lam_x, warm.lam_a
-        else:
-            w0, lam_x, lam_a = np.zeros(built.n), np.zeros(built.n), np.zeros(built.n_con)
+        qp = self._qp(body)
+        u_m = np.minimum(np.maximum(u_m, -self._locomotion_max), self._locomotion_max)
+        w0 = np.zeros(2 * H) if warm is None else np.clip(warm.plan.ravel(), -qp.ubx, qp.ubx)
+        lo, hi = qp.bounds(x)
         try:
-            w, lx, la, b, stats = built.solve(pvec, w0, lam_x, lam_a, ubx)
-            status = str(stats.get("return_status", ""))
-            iterations = int(stats.get("iter_count", -1))
-            ok = bool(stats.get("success", False))
-        except RuntimeError as exc:  # a CasADi error: report it, never raise mid-experiment
-            w = lx = la = b = np.full(1, np.nan)
+            answer = self._solve(qp, x, t, u_m, body, w0, lo, hi, warm)
+        except (RuntimeError, np.linalg.LinAlgError) as exc:  # report it, never raise mid-run
             lines = str(exc).strip().splitlines() or [""]
-            status, iterations, ok = "error: " + lines[-1], -1, False
-        if ok and not self._feasible(x, w, lx, la, b, ubx):
-            ok = False
-            status += " (answer rejected: non-finite or outside the limits)"
-        if ok:
-            plan = w.reshape(H, 2)
-            rates = self._clip_rates(x, plan[0], body_rotation)
-            predicted = (b + math.pi) % (2.0 * math.pi) - math.pi
-            warm_next = _unchecked_warm(
-                np.concatenate([plan[1:], plan[-1:]]),
-                np.concatenate([lx[2:], lx[-2:]]),
-                _shift(la, built.per_step),
+            nan = np.full(1, np.nan)
+            answer = _Answer(nan, nan, nan, nan, "error", lines[-1], -1)
+        status = answer.status
+        if status == "solved" and not _within_limits(qp, answer, lo, hi):
+            status = "rejected"
+        if status == "solved":
+            plan = answer.w.reshape(H, 2)
+            rates = self._clip_rates(x, plan[0], body)
+            predicted = wrap_angle(answer.bearing)
+            per_step = answer.lam_a.shape[0] // H
+            warm_next = MPCWarmStart(
+                _shift(plan, 1), _shift(answer.lam_x, 2), _shift(answer.lam_a, per_step)
             )
         else:
-            rates = self._fallback(x, t, u_m, body_rotation)
+            rates = self._fallback(x, t, u_m, body)
             prev = warm.shifted().plan if warm is not None else np.zeros((H, 2))
             plan = np.concatenate([rates[None, :], prev[1:]])
             predicted = self._simulate_bearing(x, u_m, plan, t)
-            warm_next = _unchecked_warm(
-                np.concatenate([plan[1:], plan[-1:]]), np.zeros(built.n), np.zeros(built.n_con)
-            )
+            n_con = qp.joints.shape[0]
+            warm_next = MPCWarmStart(_shift(plan, 1), np.zeros(2 * H), np.zeros(n_con))
         return MPCSolution(
             joint_rates=frozen_array(rates),
             gaze_rate=float(rates[0] + rates[1]),
             plan=frozen_array(plan),
             predicted_bearing=frozen_array(predicted),
-            cost=self._cost(x, plan, predicted, sw),
-            ok=ok,
+            cost=self._cost(x, plan, predicted, body),
+            ok=status == "solved",
             status=status,
-            iterations=iterations,
+            solver_status=answer.solver_status,
+            iterations=answer.iterations,
             warm=warm_next,
         )
 
     # ------------------------------------------------------------ helpers
-    def _feasible(
-        self, x: np.ndarray, w: np.ndarray, lx: np.ndarray, la: np.ndarray, b: np.ndarray,
-        ubx: np.ndarray,
-    ) -> bool:
-        """Whether a solver's answer is finite and within every limit (to 1e-6)."""
-        if not (np.isfinite(w).all() and np.isfinite(lx).all() and np.isfinite(la).all()
-                and np.isfinite(b).all()):
-            return False
-        if w.shape != ubx.shape or (np.abs(w) > ubx + _FEAS_TOL).any():
-            return False
-        dt, _, _, jl = self._limits
-        joints = x[[TURRET, PAN]] + dt * np.cumsum(w.reshape(-1, 2), axis=0)
-        return bool(((joints >= jl[:, 0] - _FEAS_TOL) & (joints <= jl[:, 1] + _FEAS_TOL)).all())
+    def _solve(
+        self, qp: _GazeQP, x: np.ndarray, target: int, u_m: np.ndarray, body: bool,
+        w0: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: MPCWarmStart | None,
+    ) -> _Answer:
+        """One solve by the configured solver."""
+        if self._own_solver:
+            b0 = _head_still_bearing(
+                self.model.params, self.model.landmarks[target], x, u_m, qp.steps
+            )
+            # linearised at the warm start's plan, as CasADi's Gauss-Newton model is
+            along = self.dt * np.cumsum(w0[0::2] + w0[1::2])
+            c = wrap_angle(b0 + along) - along
+            limit = 10 * (qp.cols.size + qp.rows.size) if self.max_iter is None else self.max_iter
+            return qp.solve(c, lo, hi, x, warm, limit)
+        solver = self._casadi(target)
+        sw = np.sqrt([self.bearing_weight, self.pan_centering_weight if body else 0.0,
+                      self.turret_rate_weight, self.pan_rate_weight])
+        pvec = np.concatenate([x, u_m, sw])
+        if warm is not None and warm.lam_a.shape == (solver.n_con,):
+            lam_x, lam_a = warm.lam_x, warm.lam_a
+        else:
+            lam_x, lam_a = np.zeros(solver.n), np.zeros(solver.n_con)
+        return solver.solve(pvec, w0, lam_x, lam_a, qp.ubx)
 
     def _clip_rates(self, x: np.ndarray, rates: np.ndarray, body_rotation: bool) -> np.ndarray:
-        """Clip rates to their limits and to what keeps each joint within its angle limits."""
-        dt, rt_max, rp_max, jl = self._limits
-        q = x[[TURRET, PAN]]
-        rmax = np.array([rt_max if body_rotation else 0.0, rp_max])
-        out = np.clip(np.asarray(rates, dtype=float), (jl[:, 0] - q) / dt, (jl[:, 1] - q) / dt)
-        out = np.clip(out, -rmax, rmax)
+        """Clip rates to what keeps each joint within its angle limits, then to their limits."""
+        p = self.model.params
+        rmax = self._qp(body_rotation).ubx[:2]
+        out = np.empty(2)
+        for k, (joint, (lo, hi)) in enumerate(((TURRET, p.turret_limits), (PAN, p.pan_limits))):
+            inside = min(max(rates[k], (lo - x[joint]) / p.dt), (hi - x[joint]) / p.dt)
+            out[k] = min(max(inside, -rmax[k]), rmax[k])
         if not body_rotation:
             out[0] = 0.0
         return out
@@ -612,8 +1157,9 @@ class GazeMPC:
         m = self.model.n_landmarks
         y = self.model.g(x)
         b, r = float(y[target]), float(y[m + target])
-        dt, rt_max, rp_max, _ = self._limits
-        servo = GazeServo(dt=dt, gain=self.fallback_gain, max_rate=rt_max + rp_max)
+        p = self.model.params
+        rt_max, rp_max = float(p.turret_rate_max), float(p.pan_rate_max)
+        servo = GazeServo(dt=p.dt, gain=self.fallback_gain, max_rate=rt_max + rp_max)
         gb = float(x[TURRET] + x[PAN])
         if r > 0.0 and np.any(u_m != 0.0):
             u_v = float(servo.command(b, target_range=r, gaze_in_body=gb, efference_copy=u_m))
@@ -636,15 +1182,21 @@ class GazeMPC:
         _, ys = self.model.simulate(x, inputs)
         return ys[1:, target]
 
-    def _cost(self, x: np.ndarray, plan: np.ndarray, b: np.ndarray, sw: np.ndarray) -> float:
+    def _cost(self, x: np.ndarray, plan: np.ndarray, b: np.ndarray, body: bool) -> float:
         """The cost of a plan whose target bearings are ``b`` (see Notes of the class)."""
         pan = x[PAN] + self.dt * np.cumsum(plan[:, 1])
-        terms = (sw[0] * b, sw[1] * pan, sw[2] * plan[:, 0], sw[3] * plan[:, 1])
-        return float(sum(np.dot(v, v) for v in terms))
+        qc = self.pan_centering_weight if body else 0.0
+        turret, pan_rate = plan[:, 0], plan[:, 1]
+        return float(self.bearing_weight * (b @ b) + qc * (pan @ pan)
+                     + self.turret_rate_weight * (turret @ turret)
+                     + self.pan_rate_weight * (pan_rate @ pan_rate))
 
 
-def _shift(lam_a: np.ndarray, per_step: int) -> np.ndarray:
-    """Multipliers of the joint constraints moved one step earlier, the last repeated."""
-    if per_step == 0 or lam_a.size == 0:
-        return lam_a
-    return np.concatenate([lam_a[per_step:], lam_a[-per_step:]])
+def _within_limits(qp: _GazeQP, answer: _Answer, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Whether a solver's answer is finite and within every limit (to 1e-6)."""
+    if answer.w.shape != qp.ubx.shape:
+        return False
+    Cw = qp.C @ answer.w
+    # a NaN in w fails the comparison; the bearing is affine in w
+    within = np.maximum(Cw - hi, lo - Cw).max() <= _FEAS_TOL
+    return bool(within and np.isfinite(answer.lam_x).all() and np.isfinite(answer.lam_a).all())

@@ -9,12 +9,14 @@ full state in the cups' frame (the cup layout is the model's landmarks):
    their known layout), the head joints are the ``joints`` given
    (proprioception);
 2. **step** -- the optimal gaze command comes from
-   :class:`mentaltrack.controllers.GazeMPC` on :math:`\\hat x`, with the
-   efference copy as the locomotion over the horizon, and :math:`\\hat x` is
-   propagated with the model's ``f`` using the efference copy when there is one
-   and *zero locomotion* when there is none (stages 1-2: a robot carried by
-   someone else cannot know it moved, so it keeps looking where the target
-   was in its own frame -- the egocentric error);
+   :class:`mentaltrack.controllers.GazeMPC` on :math:`\\hat x` (by default its
+   own dense active-set QP solver, warm-started from the previous step's
+   active set), with the efference copy as the locomotion over the horizon,
+   and :math:`\\hat x` is propagated with the model's ``f`` using the
+   efference copy when there is one and *zero locomotion* when there is none
+   (stages 1-2: a robot carried by someone else cannot know it moved, so it
+   keeps looking where the target was in its own frame -- the egocentric
+   error);
 3. **observation** (optional, when vision is on) -- before planning, the cups
    seen are matched again to the slots, this time on bearing *and* range as the
    current estimate predicts them (:func:`match_cups`): where two cups line up
@@ -396,7 +398,9 @@ class MPCTracker:
             ``gaze_rate`` their sum, ``belief`` the bearings of ``g`` of the
             propagated estimate, shape (m,); ``ok`` is ``False`` when the solver
             failed and the controller's fallback was used. ``info`` holds
-            ``"status"`` (str), ``"iterations"`` (int), ``"cost"`` (float),
+            ``"status"`` (str, one of
+            :data:`mentaltrack.controllers.MPC_STATUSES`), ``"solver_status"``
+            (str, the solver's own words), ``"iterations"`` (int), ``"cost"`` (float),
             ``"predicted_bearing"`` (shape (H,), rad), ``"x_hat"`` (shape (6,)),
             ``"n_visible"`` (cups seen, int) and ``"n_used"`` (cups that passed
             the gates and corrected the estimate, int).
@@ -438,6 +442,7 @@ class MPCTracker:
             ok=sol.ok,
             info={
                 "status": sol.status,
+                "solver_status": sol.solver_status,
                 "iterations": sol.iterations,
                 "cost": sol.cost,
                 "predicted_bearing": sol.predicted_bearing,
