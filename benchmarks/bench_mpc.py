@@ -65,7 +65,6 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
-import math
 import pstats
 import sys
 import time
@@ -81,7 +80,7 @@ except ImportError:  # run from a source checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mentaltrack.controllers import GazeMPC
-from mentaltrack.dynamics import PAN, TURRET
+from mentaltrack.dynamics import PAN
 from mentaltrack.tasks import ThreeCupsScene
 
 OURS = "ours"

@@ -20,7 +20,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mentaltrack.controllers import (
-    MPC_STATUSES,
     OWN_QP_SOLVER,
     GazeMPC,
     GazeServo,

@@ -224,6 +224,15 @@ class MPCSolution:
     iterations : int
         Solver iterations (-1 when the solver does not count them); for
         ``"goldfarb_idnani"``, the changes of the active set.
+    lam_x : numpy.ndarray, shape (2 H,)
+        Multipliers of the rate limits of ``plan`` (order ``(turret_0, pan_0,
+        turret_1, ...)``), in CasADi's signs: positive at an upper limit,
+        negative at a lower one, 0 where the limit does not bind; the
+        derivative of the optimal cost with respect to that limit, with the
+        sign flipped. All 0 on failure.
+    lam_a : numpy.ndarray, shape (n_con,)
+        Multipliers of the joint-angle limits (for each step, one per joint
+        with a finite limit: turret, then pan), same signs. All 0 on failure.
     warm : MPCWarmStart
         Warm start for the *next* step (this plan and its multipliers shifted
         by one step).
@@ -238,6 +247,8 @@ class MPCSolution:
     status: str
     solver_status: str
     iterations: int
+    lam_x: np.ndarray
+    lam_a: np.ndarray
     warm: MPCWarmStart
 
 
@@ -660,7 +671,7 @@ class _CasadiSolver:
         else:
             self.prep = ca.Function("mpc_bearings", [P, w], [bearings], ["p", "w"], ["bearings"])
             nlp = {"x": w, "p": P, "f": ca.sumsqr(r), "g": c}
-            opts = _merge(_nlp_defaults(key.method, key.max_iter), user)
+            opts = _merge(_nlp_defaults(key.method, key.max_iter, user, n, self.n_con), user)
             self.solver = ca.nlpsol("mpc_nlp", key.method, nlp, opts)
 
     def solve(
@@ -700,8 +711,11 @@ def _status(plugin: str, stats: Mapping[str, Any]) -> str:
         return unified
     if (plugin, raw) in _CODES:
         return _CODES[plugin, raw]
+    text = raw.lower()
+    if "iteration" in text and ("max" in text or "limit" in text):  # "maximum iterations reached"
+        return "iteration_limit"
     # "primal infeasible", "Infeasible", "PROXQP_PRIMAL_INFEASIBLE", "..._Infeasible_..."
-    return "infeasible" if "infeasib" in raw.lower() else "failed"
+    return "infeasible" if "infeasib" in text else "failed"
 
 
 def _conic_defaults(name: str, max_iter: int | None, n: int, n_con: int) -> dict:
@@ -738,13 +752,19 @@ def _conic_defaults(name: str, max_iter: int | None, n: int, n_con: int) -> dict
     return opts if max_iter is None else _merge(opts, limit[name])
 
 
-def _nlp_defaults(method: str, max_iter: int | None) -> dict:
-    """The library's options of a CasADi ``nlpsol`` plugin."""
+def _nlp_defaults(
+    method: str, max_iter: int | None, user: Mapping[str, Any], n: int, n_con: int
+) -> dict:
+    """The library's options of a CasADi ``nlpsol`` plugin.
+
+    An SQP method's subproblem solver (its ``"qpsol"`` option, ``"qrqp"``
+    unless ``user`` names another) gets the library's options of that plugin.
+    """
     if method == "sqpmethod":
+        qpsol = str(user.get("qpsol", "qrqp"))
         opts: dict = {
-            "error_on_fail": False, "qpsol": "qrqp",
-            "qpsol_options": {"error_on_fail": False, "print_iter": False,
-                              "print_header": False, "print_info": False},
+            "error_on_fail": False, "qpsol": qpsol,
+            "qpsol_options": _conic_defaults(qpsol, None, n, n_con),
             "print_header": False, "print_iteration": False, "print_status": False,
             "print_time": False, "tol_pr": 1e-10, "tol_du": 1e-10,
         }
@@ -1089,17 +1109,17 @@ class GazeMPC:
             plan = answer.w.reshape(H, 2)
             rates = self._clip_rates(x, plan[0], body)
             predicted = wrap_angle(answer.bearing)
-            per_step = answer.lam_a.shape[0] // H
+            lam_x, lam_a = answer.lam_x, answer.lam_a
             warm_next = MPCWarmStart(
-                _shift(plan, 1), _shift(answer.lam_x, 2), _shift(answer.lam_a, per_step)
+                _shift(plan, 1), _shift(lam_x, 2), _shift(lam_a, lam_a.shape[0] // H)
             )
         else:
             rates = self._fallback(x, t, u_m, body)
             prev = warm.shifted().plan if warm is not None else np.zeros((H, 2))
             plan = np.concatenate([rates[None, :], prev[1:]])
             predicted = self._simulate_bearing(x, u_m, plan, t)
-            n_con = qp.joints.shape[0]
-            warm_next = MPCWarmStart(_shift(plan, 1), np.zeros(2 * H), np.zeros(n_con))
+            lam_x, lam_a = np.zeros(2 * H), np.zeros(qp.joints.shape[0])
+            warm_next = MPCWarmStart(_shift(plan, 1), lam_x, lam_a)
         return MPCSolution(
             joint_rates=frozen_array(rates),
             gaze_rate=float(rates[0] + rates[1]),
@@ -1110,6 +1130,8 @@ class GazeMPC:
             status=status,
             solver_status=answer.solver_status,
             iterations=answer.iterations,
+            lam_x=frozen_array(lam_x),
+            lam_a=frozen_array(lam_a),
             warm=warm_next,
         )
 

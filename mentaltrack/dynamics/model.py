@@ -540,8 +540,9 @@ class RobotModel:
         name : str
             Prefix of the functions' names: they are called ``{name}_f`` and
             ``{name}_g``, so that the functions of several models generated into
-            one C file (``casadi.CodeGenerator``) do not collide. A C identifier
-            (letters, digits and ``_``, not starting with a digit).
+            one C file (``casadi.CodeGenerator``) do not collide. A letter, then
+            letters, digits and single underscores (a C identifier that CasADi
+            accepts as a function name).
         saturate : bool
             Whether ``f`` applies the actuators' saturations, as :meth:`f` does
             (rates clipped to :attr:`RobotParams.rate_limits`, joints stopped at
@@ -559,10 +560,11 @@ class RobotModel:
 
         if symbolic not in ("SX", "MX"):
             raise ValueError(f"symbolic must be 'SX' or 'MX', got {symbolic!r}")
-        if not isinstance(name, str) or re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name) is None:
+        if not isinstance(name, str) or re.fullmatch(r"[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*",
+                                                     name) is None:
             raise ValueError(
-                f"name must be a C identifier (letters, digits, '_'; not starting with a digit),"
-                f" got {name!r}"
+                f"name must be a C identifier that CasADi accepts (a letter, then letters, digits"
+                f" and single underscores, not ending with one), got {name!r}"
             )
         if not isinstance(saturate, (bool, np.bool_)):
             raise TypeError(f"saturate must be a bool, got {saturate!r}")
