@@ -283,7 +283,7 @@ def _head_still_bearing(
     the step of :meth:`RobotModel.f <mentaltrack.dynamics.RobotModel.f>`), and
     the bearing of :meth:`RobotModel.g <mentaltrack.dynamics.RobotModel.g>`
     along it, rad; shape (H,), not wrapped. Points of the plane are complex numbers:
-    the chord :math:`d` of a step taken at heading :math:`\theta_k` moves the
+    the chord :math:`d` of a step taken at heading :math:`\\theta_k` moves the
     base by :math:`e^{i\\theta_k} d`.
     """
     dx, dy, dth = base_displacement(float(u_m[0]), float(u_m[1]), params.dt)
@@ -1094,7 +1094,9 @@ class GazeMPC:
                 )
         qp = self._qp(body)
         u_m = np.minimum(np.maximum(u_m, -self._locomotion_max), self._locomotion_max)
-        w0 = np.zeros(2 * H) if warm is None else np.clip(warm.plan.ravel(), -qp.ubx, qp.ubx)
+        w0 = np.zeros(2 * H)  # the plan the bearings are unwrapped along
+        if warm is not None:
+            w0 = np.minimum(np.maximum(warm.plan.ravel(), -qp.ubx), qp.ubx)
         lo, hi = qp.bounds(x)
         try:
             answer = self._solve(qp, x, t, u_m, body, w0, lo, hi, warm)
