@@ -1165,11 +1165,14 @@ class GazeMPC:
     def _clip_rates(self, x: np.ndarray, rates: np.ndarray, body_rotation: bool) -> np.ndarray:
         """Clip rates to what keeps each joint within its angle limits, then to their limits."""
         p = self.model.params
-        rmax = self._qp(body_rotation).ubx[:2]
+        dt = p.dt
+        limits = ((TURRET, p.turret_limits, p.turret_rate_max if body_rotation else 0.0),
+                  (PAN, p.pan_limits, p.pan_rate_max))
         out = np.empty(2)
-        for k, (joint, (lo, hi)) in enumerate(((TURRET, p.turret_limits), (PAN, p.pan_limits))):
-            inside = min(max(rates[k], (lo - x[joint]) / p.dt), (hi - x[joint]) / p.dt)
-            out[k] = min(max(inside, -rmax[k]), rmax[k])
+        for k, (joint, (lo, hi), rmax) in enumerate(limits):
+            q = float(x[joint])
+            inside = min(max(float(rates[k]), (lo - q) / dt), (hi - q) / dt)
+            out[k] = min(max(inside, -rmax), rmax)
         if not body_rotation:
             out[0] = 0.0
         return out
