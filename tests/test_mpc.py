@@ -357,16 +357,10 @@ def test_solver_exception_is_reported_not_raised(
     np.testing.assert_allclose(sol.joint_rates, _servo_split(x, True), atol=1e-12)
 
 
-@pytest.mark.parametrize(
-    "solver_class, qp_solver, field",
-    [("_CasadiSolver", "daqp", "w"), ("_GazeQP", OWN_QP_SOLVER, "w"),
-     ("_GazeQP", OWN_QP_SOLVER, "lam_a")],
-)
-def test_non_finite_answer_is_rejected(
-    monkeypatch: pytest.MonkeyPatch, solver_class: str, qp_solver: str, field: str
-) -> None:
-    cls = getattr(mpc_module, solver_class)
-    real = cls.solve
+@pytest.mark.parametrize("field", ["w", "lam_x", "lam_a", "bearing"])
+def test_non_finite_answer_is_rejected(monkeypatch: pytest.MonkeyPatch, field: str) -> None:
+    """A CasADi solver's claim of success is checked (ours stops only on a feasible answer)."""
+    real = mpc_module._CasadiSolver.solve
 
     def nan_answer(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
         answer = real(self, *args, **kwargs)
@@ -374,24 +368,30 @@ def test_non_finite_answer_is_rejected(
         bad[3 % bad.size] = np.nan
         return dataclasses.replace(answer, **{field: bad})
 
-    monkeypatch.setattr(cls, "solve", nan_answer)
-    sol = GazeMPC(MODEL, horizon=6, qp_solver=qp_solver).command(_state(0.05), TARGET, None)
+    monkeypatch.setattr(mpc_module._CasadiSolver, "solve", nan_answer)
+    sol = GazeMPC(MODEL, horizon=6, qp_solver="daqp").command(_state(0.05), TARGET, None)
     assert not sol.ok and sol.status == "rejected" and sol.solver_status
-    assert np.isfinite(sol.joint_rates).all()
+    assert np.isfinite(sol.joint_rates).all() and np.isfinite(sol.predicted_bearing).all()
 
 
-def test_answer_outside_the_limits_is_rejected(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A solver claiming success with a rate 1e-5 beyond its limit is not believed."""
-    real = mpc_module._GazeQP.solve
+@pytest.mark.parametrize("index, excess", [(5, PARAMS.pan_rate_max + 1e-5), (1, 0.6)])
+def test_answer_outside_the_limits_is_rejected(
+    monkeypatch: pytest.MonkeyPatch, index: int, excess: float
+) -> None:
+    """Success with a rate 1e-5 beyond its limit, or a pan run past its stop: not believed."""
+    real = mpc_module._CasadiSolver.solve
 
-    def too_fast(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+    def too_far(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
         answer = real(self, *args, **kwargs)
         w = answer.w.copy()
-        w[5] = PARAMS.pan_rate_max + 1e-5
+        w[index] = excess
+        if index == 1:  # the pan at 0.6 rad/s for every step: past its stop from 1.7 rad
+            w[1::2] = excess
         return dataclasses.replace(answer, w=w)
 
-    monkeypatch.setattr(mpc_module._GazeQP, "solve", too_fast)
-    sol = GazeMPC(MODEL, horizon=6).command(_state(0.05), TARGET, None)
+    monkeypatch.setattr(mpc_module._CasadiSolver, "solve", too_far)
+    sol = GazeMPC(MODEL, horizon=6, qp_solver="daqp").command(_state(0.05, pan=1.7), TARGET,
+                                                                None)
     assert sol.status == "rejected" and not sol.ok
 
 

@@ -53,9 +53,10 @@ dictionaries key by key.
 <mentaltrack.controllers.MPCSolution.status>` is one of
 :data:`~mentaltrack.controllers.MPC_STATUSES`: ``"solved"``; ``"iteration_limit"`` (stopped at
 ``max_iter`` or the solver's own limit); ``"infeasible"`` (no plan meets every
-limit, e.g. a joint already beyond its stop); ``"rejected"`` (the solver
+limit, e.g. a joint already beyond its stop); ``"rejected"`` (a CasADi solver
 reported success but its answer is not finite or breaks a limit by more than
-1e-6); ``"failed"`` (any other failure the solver reported); ``"error"`` (the
+1e-6; the library's own solver stops only once no limit is broken by more than
+1e-10); ``"failed"`` (any other failure the solver reported); ``"error"`` (the
 solver raised). ``MPCSolution.solver_status`` keeps the solver's own words.
 A failure never raises: :meth:`GazeMPC.command` returns a safe,
 limit-respecting fallback command with ``ok=False``.
@@ -332,6 +333,8 @@ class _GazeQP:
     fixed_grad_w: np.ndarray  # (2 H - n, n) gradient of the cost on the fixed rates:
     fixed_grad_c: np.ndarray  # (2 H - n, H)   fixed_grad_w @ w[cols] + fixed_grad_c @ c
     steps: np.ndarray  # (H,) 0, 1, ..., H - 1
+    pan_change: np.ndarray  # (H, 2 H) the pan angle's change after each step per unit rate
+    rate_weight: np.ndarray  # (2 H,) r_t, r_p, r_t, ...
 
     @classmethod
     def build(
@@ -389,6 +392,7 @@ class _GazeQP:
             fixed_grad_w=hess[np.ix_(fixed, cols)],
             fixed_grad_c=2.0 * qb * bearing[:, fixed].T,
             steps=np.arange(H),
+            pan_change=pan, rate_weight=np.tile([rt, rp], H),
         )
 
     def bounds(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -404,23 +408,30 @@ class _GazeQP:
         """The optimum for the linearised bearings ``c`` (shape (H,)) within ``lo``, ``hi``."""
         n = self.ubx.shape[0]
         w_unc = self.K @ c + self.k * x[PAN]
-        lam = np.zeros(self.C.shape[0])
-        guess = np.zeros(self.rows.shape[0])
         if warm is not None and warm.lam_a.shape == (self.C.shape[0] - n,):
-            guess = np.concatenate([warm.lam_x, warm.lam_a])[self.rows]
-        const = self.const  # a row no free rate enters is met, or nothing is
+            guess = np.concatenate([warm.lam_x, warm.lam_a])
+        else:
+            guess = np.zeros(self.C.shape[0])
+        if not self.fixed.size:  # stages 2-3: every rate is free and every row involves one
+            w, lam, status, iterations = _dual_active_set(
+                w_unc, self.Cr, lo, hi, self.QiCt, self.M, guess, max_iter
+            )
+            return _Answer(w, lam[:n], lam[n:], c + self.G @ w, status, status, iterations)
+        # stage 1: the turret's rates are 0, and a row of its stops is met or nothing is
+        const = self.const
         if const.size and ((lo[const] > _QP_TOL) | (hi[const] < -_QP_TOL)).any():
-            free, lam_r, status, iterations = w_unc, np.zeros_like(guess), "infeasible", 0
+            free, lam_r, status, iterations = w_unc, np.zeros(self.rows.size), "infeasible", 0
         else:
             free, lam_r, status, iterations = _dual_active_set(
-                w_unc, self.Cr, lo[self.rows], hi[self.rows],
-                self.QiCt, self.M, guess, max_iter,
+                w_unc, self.Cr, lo[self.rows], hi[self.rows], self.QiCt, self.M,
+                guess[self.rows], max_iter,
             )
         w = np.zeros(n)
         w[self.cols] = free
+        lam = np.zeros(self.C.shape[0])
         lam[self.rows] = lam_r
-        if self.fixed.size:  # a rate fixed to 0 carries its whole gradient: lam = -dJ/dw
-            lam[self.fixed] = -(self.fixed_grad_w @ free + self.fixed_grad_c @ c)
+        # a rate fixed to 0 carries its whole gradient: lam = -dJ/dw there
+        lam[self.fixed] = -(self.fixed_grad_w @ free + self.fixed_grad_c @ c)
         return _Answer(w, lam[:n], lam[n:], c + self.G @ free, status, status, iterations)
 
 
@@ -882,8 +893,8 @@ class GazeMPC:
     bearing's wrap to :math:`[-\\pi, \\pi)` is taken at the warm start's plan,
     by every solver alike).
 
-    **Fallback.** When the solver fails (status not ``"solved"``, a non-finite
-    answer, or an answer outside the limits by more than 1e-6) the command is
+    **Fallback.** When the solver fails (status not ``"solved"``, or a CasADi
+    solver's answer not finite or outside the limits by more than 1e-6) the command is
     the proportional servo :class:`~mentaltrack.controllers.GazeServo` on the
     target's predicted bearing, given to the turret when it serves the gaze and
     otherwise to the pan, each rate clipped to its limit and to the rates that
@@ -1105,7 +1116,9 @@ class GazeMPC:
             nan = np.full(1, np.nan)
             answer = _Answer(nan, nan, nan, nan, "error", lines[-1], -1)
         status = answer.status
-        if status == "solved" and not _within_limits(qp, answer, lo, hi):
+        # a CasADi solver's claim is checked; ours stops only once no limit is broken
+        # by more than 1e-10 (the same rows, a tighter tolerance)
+        if status == "solved" and not self._own_solver and not _within_limits(qp, answer, lo, hi):
             status = "rejected"
         if status == "solved":
             plan = answer.w.reshape(H, 2)
@@ -1211,19 +1224,17 @@ class GazeMPC:
 
     def _cost(self, x: np.ndarray, plan: np.ndarray, b: np.ndarray, body: bool) -> float:
         """The cost of a plan whose target bearings are ``b`` (see Notes of the class)."""
-        pan = x[PAN] + self.dt * np.cumsum(plan[:, 1])
+        qp = self._qp(body)
+        w = plan.ravel()
+        pan = x[PAN] + qp.pan_change @ w
         qc = self.pan_centering_weight if body else 0.0
-        turret, pan_rate = plan[:, 0], plan[:, 1]
-        return float(self.bearing_weight * (b @ b) + qc * (pan @ pan)
-                     + self.turret_rate_weight * (turret @ turret)
-                     + self.pan_rate_weight * (pan_rate @ pan_rate))
+        return float(self.bearing_weight * (b @ b) + qc * (pan @ pan) + w @ (qp.rate_weight * w))
 
 
 def _within_limits(qp: _GazeQP, answer: _Answer, lo: np.ndarray, hi: np.ndarray) -> bool:
     """Whether a solver's answer is finite and within every limit (to 1e-6)."""
-    if answer.w.shape != qp.ubx.shape:
+    parts = (answer.w, answer.lam_x, answer.lam_a, answer.bearing)
+    if not np.isfinite(np.concatenate(parts)).all() or answer.w.shape != qp.ubx.shape:
         return False
     Cw = qp.C @ answer.w
-    # a NaN in w fails the comparison; the bearing is affine in w
-    within = np.maximum(Cw - hi, lo - Cw).max() <= _FEAS_TOL
-    return bool(within and np.isfinite(answer.lam_x).all() and np.isfinite(answer.lam_a).all())
+    return bool(((Cw >= lo - _FEAS_TOL) & (Cw <= hi + _FEAS_TOL)).all())
