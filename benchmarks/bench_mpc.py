@@ -65,6 +65,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import math
 import pstats
 import sys
 import time
@@ -80,7 +81,7 @@ except ImportError:  # run from a source checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mentaltrack.controllers import GazeMPC
-from mentaltrack.dynamics import PAN
+from mentaltrack.dynamics import PAN, THETA
 from mentaltrack.tasks import ThreeCupsScene
 
 OURS = "ours"
@@ -113,10 +114,12 @@ class LoopResult:
     failures: int = 0
     limits_kept: bool = True
     first: list[np.ndarray] = field(default_factory=list)  # (2,) first command per step
+    iterations: list[int] = field(default_factory=list)  # solver iterations per step
 
 
 def closed_loop(
-    horizon: int, steps: int, solvers: dict[str, dict], rounds: int = 1
+    horizon: int, steps: int, solvers: dict[str, dict], rounds: int = 1,
+    start_offset: float = 0.0,
 ) -> dict[str, LoopResult]:
     """Every solver at every step of the loop driven by the first solver of ``solvers``.
 
@@ -131,6 +134,9 @@ def closed_loop(
     rounds : int
         Timed passes over the loop per solver, taken in turn (solver 1, solver 2,
         ..., solver 1, ...), each pass warm-started along the loop from rest.
+    start_offset : float
+        Heading added to the start state, rad: the target starts that far off
+        the centre of view, so that the first steps saturate the rates.
 
     Returns
     -------
@@ -149,6 +155,7 @@ def closed_loop(
     # the loop, closed by the first solver
     driver = next(iter(ctrls.values()))
     x, warm, states = scene.start_state(), None, []
+    x[THETA] += start_offset
     for u_m in locomotion:
         states.append(x)
         sol = driver.command(x, target, u_m, body_rotation=True, warm=warm)
@@ -169,6 +176,7 @@ def closed_loop(
                     continue
                 r.failures += not sol.ok
                 r.first.append(sol.joint_rates)
+                r.iterations.append(sol.iterations)
                 raw_pan = x[PAN] + p.dt * sol.joint_rates[1]
                 if np.any(np.abs(sol.joint_rates) > rmax + 1e-12) or not lo <= raw_pan <= hi:
                     r.limits_kept = False
@@ -284,6 +292,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--control-horizons", type=int, nargs="*", default=[10, 20, 30],
                     help="horizons at which python-control runs (roughly 5 s per solve at"
                          " H = 10, 50 s at H = 20, 70 s at H = 30 on 2 cores)")
+    ap.add_argument("--start-offset", type=float, default=0.0,
+                    help="target this far off the centre of view at the start, deg (limits bind"
+                         " over the first steps)")
     ap.add_argument("--profile", action="store_true",
                     help="print cProfile's top lines of ours at H = 20")
     args = ap.parse_args(argv)
@@ -295,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'solver':<18}{'H':>4}{'median ms':>11}{'p95 ms':>10}{'x ours':>9}"
           f"{'fails':>7}{'limits':>8}{'|first - ipopt| rad/s':>24}")
     for H in args.horizons:
-        res = closed_loop(H, args.steps, solvers, args.rounds)
+        res = closed_loop(H, args.steps, solvers, args.rounds, math.radians(args.start_offset))
         base = _ms(res[OURS].times)[0]
         ref_first = np.asarray(res[REFERENCE].first)
         for name, r in res.items():
@@ -312,6 +323,9 @@ def main(argv: list[str] | None = None) -> int:
                     f" {TARGET_AGREEMENT:g}): {'met' if met else 'NOT met'} (median {med:.3f} ms,"
                     f" p95 {p95:.3f} ms, {r.failures} failures, |first - ipopt| {gap:.1e})"
                 )
+        changes = np.asarray(res[OURS].iterations)
+        print(f"{'':<18}{H:>4}  ours changed its active set at {np.count_nonzero(changes)} of"
+              f" {changes.size} steps (at most {changes.max()} changes in a step)")
         if args.control_steps > 0 and H in args.control_horizons:
             pc = python_control_loop(H, args.control_steps)
             med, p95 = _ms(pc["times"])
