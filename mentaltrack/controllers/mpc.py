@@ -377,7 +377,9 @@ class _GazeQP:
         cols = np.arange(2 * H) if body_rotation else np.arange(1, 2 * H, 2)
         fixed = np.setdiff1d(np.arange(2 * H), cols)
         rows = np.flatnonzero(np.abs(C[:, cols]).sum(axis=1) > 0.0)
-        Qinv = np.linalg.inv(hess[np.ix_(cols, cols)])
+        # factorised once: Q = L L' (Cholesky, which also proves Q positive definite)
+        L_inv = np.linalg.inv(np.linalg.cholesky(hess[np.ix_(cols, cols)]))
+        Qinv = L_inv.T @ L_inv
         G = bearing[:, cols]
         Cr = C[np.ix_(rows, cols)]
         QiCt = Qinv @ Cr.T
