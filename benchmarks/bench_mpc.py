@@ -36,26 +36,60 @@ command from Ipopt's over the loop.
 Target at H = 20 for ``ours``: median <= 0.1 ms, p95 <= 0.2 ms, 0 failures,
 limits kept, first command equal to Ipopt's to 1e-6.
 
-Measured (2 cores shared with other sessions, 300 steps; the numbers move by
-10-20 % from run to run)::
+Measured in one sitting (``python benchmarks/bench_mpc.py --profile``; 2 cores
+shared with other sessions, load average 3-7; 5 rounds of 300 steps per CasADi
+solver and ours, 2 solves per horizon for python-control; medians move by
+10-20 % from run to run on this machine)::
 
-    solver             H  median ms   p95 ms   x ours ...
-    ours              20      0.11x    0.1xx      1.0
-    casadi daqp       20      0.3xx    0.4xx      2.8
-    casadi ipopt      20      2.xxx    2.xxx     19
-    python-control    20   4xxxx.x  4xxxx.x  4xxxxx
+    solver               H  median ms    p95 ms   x ours  fails  limits   |first - ipopt| rad/s
+    ours                10      0.091     0.156      1.0      0      ok                 5.7e-11
+    casadi daqp         10      0.177     0.381      1.9      0      ok                 5.7e-11
+    casadi ipopt        10      1.560     2.348     17.1      0      ok                 0.0e+00
+    python-control      10     5587.2    7053.2    61352   (2 solves; vs ours 3.1e-05)
+    ours                20      0.086     0.143      1.0      0      ok                 5.4e-11
+    casadi daqp         20      0.225     1.366      2.6      0      ok                 5.4e-11
+    casadi ipopt        20      2.143     7.404     25.0      0      ok                 0.0e+00
+    python-control      20    32015.2   42528.4   373096   (2 solves; vs ours 6.6e-05)
+    ours                30      0.091     0.167      1.0      0      ok                 5.4e-11
+    casadi daqp         30      0.374     0.899      4.1      0      ok                 5.4e-11
+    casadi ipopt        30      2.667     7.019     29.3      0      ok                 0.0e+00
+    python-control      30   119385.7  128303.6  1311880   (2 solves; vs ours 1.1e-04)
+    target at H = 20 (...): met (median 0.086 ms, p95 0.143 ms, 0 failures, |first - ipopt| 5.4e-11)
 
-(see the report of the change for the exact numbers of one sitting).
+No limit binds on this loop once the head is on the target (ours changes its
+active set at none of the 300 steps); ``--start-offset 90`` starts the target
+90 degrees off, so that the rates saturate over the first steps: the median is
+unchanged and the p95 rises to about 0.18 ms (the first, cold step makes 19
+active-set changes; after it the warm start, the shifted active set, is right).
+python-control's SLSQP stops 3e-5 to 1e-4 rad/s from the optimum (finite
+differences, its tolerance), the CasADi solvers within 1e-10.
 
-Where the time of ours goes (``--profile``, cProfile of 3000 steps at H = 20,
-tottime): the solve proper -- the base's path and the target's bearings along
-it, the unconstrained optimum (one matrix-vector product) and the check that
-no limit is violated -- is under half of a step; the rest is the fixed cost of
-a public call that checks its arguments and returns immutable, validated
-results (argument checks, the limit check of the answer, the clip of the
-command, the cost, the shifted warm start and its validation): about 60 small
-NumPy calls of 1-2 us each on this machine. That per-call overhead, not the
-arithmetic (a 40 x 20 matrix-vector product), is what sets the floor.
+Where a step of ours goes (wall time per segment of ``GazeMPC.command``, median
+of 3000 steps, instrumented with ``time.perf_counter_ns``; total 89 us): the
+argument checks 6 us; clipping the locomotion, the warm plan and the bounds 5
+us; the target's bearings along the base's path with the head still (the exact
+chord of each step, complex arithmetic) 20 us and their unwrapping along the
+warm plan 6 us; the QP proper -- the unconstrained optimum (one matrix-vector
+product), the check that no limit is violated, the multipliers -- 18 us; the
+status, the clip of the command and the wrap of the bearings 6 us; the
+shifted, validated warm start 14 us; the result (read-only copies, the cost)
+11 us. cProfile's top lines by own time (``--profile``, 3000 commands;
+cProfile's overhead inflates every line alike)::
+
+    ncalls  tottime  cumtime  function
+      3000    0.161    1.312  mpc.py(GazeMPC.command)
+      3000    0.101    0.250  mpc.py(_head_still_bearing)
+     15000    0.096    0.175  _validation.py(check_array)
+      3000    0.073    0.233  mpc.py(_GazeQP.solve)
+      3000    0.065    0.150  mpc.py(_dual_active_set)
+      9000    0.057    0.058  mpc.py(_shift)
+      3000    0.055    0.066  backends.py(NumpyOps.sinc)
+      3000    0.045    0.046  mpc.py(_GazeQP.bounds)
+      3000    0.042    0.044  mpc.py(GazeMPC._cost)
+
+About 60 small NumPy calls of 1-2 us each on this machine: that per-call
+overhead, not the arithmetic (40 x 20 and 60 x 40 matrix-vector products), sets
+the floor; the QP itself is a fifth of the step.
 
 Run as ``python benchmarks/bench_mpc.py`` (``--help`` for the options).
 """
