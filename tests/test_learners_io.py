@@ -132,13 +132,15 @@ def test_truncated_and_foreign_files_are_refused(tmp_path):
         load_pairs(tmp_path / "missing.npz")
 
 
-def _rewrite_header(path: Path, change) -> None:
+def _rewrite_header(path: Path, change, *, redigest=False) -> None:
     import json
 
     with np.load(path) as d:
         arrays = {k: d[k] for k in d.files}
     header = json.loads(arrays.pop("header").tobytes())
     change(header)
+    if redigest:  # a consistent file, as a later or earlier writer would make it
+        header["sha256"] = lio.archive_digest(header, arrays)
     np.savez(path, header=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
 
 
@@ -157,13 +159,89 @@ def test_header_checks(tmp_path):
     with pytest.raises(ValueError, match="digest"):
         load_pairs(path)
     save_pairs(path, [_pair()])
-    _rewrite_header(path, lambda h: h["spec"].update(hidden=14))
+    _rewrite_header(path, lambda h: h["spec"].update(hidden=14), redigest=True)
     with pytest.raises(ValueError, match="does not match its architecture"):
         load_pairs(path)
     save_pairs(path, [_pair()])
-    _rewrite_header(path, lambda h: h.update(library_version="0.0.1"))
+    _rewrite_header(path, lambda h: h.update(library_version="0.0.1"), redigest=True)
     with pytest.warns(UserWarning, match="0.0.1"):
         load_pairs(path)
+
+
+@pytest.mark.parametrize("edit", [
+    lambda h: h["runs"][0].update(target=1),
+    lambda h: h["runs"][0].update(desired_bearing=0.02),
+    lambda h: h["runs"][0]["abilities"].update(self_locomotion=False),
+    lambda h: h["runs"][0]["abilities"].update(body_share=0.25),
+    lambda h: h["spec"].update(hidden=14),
+    lambda h: h.update(library_version="0.0.1"),
+    lambda h: h.update(hyperparameters={"lr": 1.0}),
+], ids=["target", "desired_bearing", "abilities", "body_share", "spec", "version", "hyper"])
+def test_an_edited_header_is_refused_by_the_digest(tmp_path, edit):
+    path = tmp_path / "nets.npz"
+    save_pairs(path, [_pair()])
+    _rewrite_header(path, edit)
+    with pytest.raises(ValueError, match="do not match the digest"):
+        load_pairs(path)
+
+
+def test_a_changed_weight_is_refused(tmp_path):
+    import json
+
+    path = tmp_path / "nets.npz"
+    save_pairs(path, [_pair()])
+    with np.load(path) as d:
+        arrays = {k: d[k] for k in d.files}
+    arrays["forward_weights"] = arrays["forward_weights"].copy()
+    arrays["forward_weights"][0, 3] = np.nextafter(arrays["forward_weights"][0, 3], np.inf)
+    header = arrays.pop("header")
+    assert json.loads(header.tobytes())["format_version"] == 2
+    np.savez(path, header=header, **arrays)
+    with pytest.raises(ValueError, match="do not match the digest"):
+        load_pairs(path)
+
+
+def test_version_1_files_are_still_read_with_a_warning(tmp_path):
+    import json
+
+    path = tmp_path / "nets.npz"
+    pair = _pair(4)
+    save_pairs(path, [pair])
+    with np.load(path) as d:
+        arrays = {k: d[k] for k in d.files}
+    header = json.loads(arrays.pop("header").tobytes())
+    header["format_version"] = 1
+    header["sha256"] = lio._digest_v1(arrays)
+    np.savez(path, header=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
+    with pytest.warns(UserWarning, match="version 1"):
+        back = load_pairs(path)
+    assert np.array_equal(back[0].forward_weights, pair.forward_weights)
+
+
+def test_a_pickle_is_never_loaded(tmp_path):
+    import pickle
+
+    marker = tmp_path / "marker"
+    path = tmp_path / "nets.npz"
+    path.write_bytes(pickle.dumps(_Planted(str(marker))))
+    with pytest.raises(ValueError, match="not a readable"):
+        load_pairs(path)
+    np.save(path.with_suffix(".npy"), np.array([_Planted(str(marker))], dtype=object),
+            allow_pickle=True)
+    path.write_bytes(path.with_suffix(".npy").read_bytes())
+    with pytest.raises(ValueError, match="not a readable"):
+        load_pairs(path)
+    assert not marker.exists()
+
+
+class _Planted:
+    """Writes a marker file when unpickled."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path(self.marker).write_text, ("unpickled",))
 
 
 def test_save_checks_its_arguments(tmp_path):
