@@ -8,9 +8,12 @@ skips them. ``mentaltrack variants --out DIR`` runs the beyond-the-paper
 experiments (curriculum, active/passive locomotion with and without vision, a
 landmark cup).
 
-Bad arguments give a one-line error on stderr and exit code 2, before any work
-and without writing anything. This module imports nothing heavy at its top, so
-``mentaltrack --help`` is instant.
+Bad arguments -- a tracker, a number, an output folder that is a file, a sweep
+too large for this machine's memory or disk -- give a one-line error on stderr
+and exit code 2, before any work and without writing anything; so does an
+output folder another ``mentaltrack`` process is using (its lock is held). A
+damaged file of the folder is recomputed with one warning line naming it. This
+module imports nothing heavy at its top, so ``mentaltrack --help`` is instant.
 """
 
 from __future__ import annotations
@@ -147,7 +150,19 @@ def _check_args(args: argparse.Namespace) -> dict:
     if not out:
         raise _UsageError("argument --out: must be a folder, got ''")
     _check_writable(out)
-    return {"trackers": tuple(names)}
+    config = _config(args, tuple(names))
+    from mentaltrack.tasks.experiment import check_resources
+
+    configs = [config]
+    if args.command == "variants":
+        from mentaltrack.tasks.variants import variant_grid
+
+        configs = [v.config(config) for v in variant_grid(config)]
+    try:
+        check_resources(configs, out)
+    except ValueError as exc:
+        raise _UsageError(f"argument --runs: {exc}") from None
+    return {"trackers": tuple(names), "config": config}
 
 
 def _check_writable(out: str) -> None:
@@ -166,7 +181,10 @@ def _config(args: argparse.Namespace, trackers: tuple) -> object:
     changes: dict = {"seed": args.seed, "trackers": trackers}
     if args.runs is not None:
         changes["runs"] = args.runs
-    return ExperimentConfig.quick(**changes) if args.quick else ExperimentConfig(**changes)
+    try:
+        return ExperimentConfig.quick(**changes) if args.quick else ExperimentConfig(**changes)
+    except (TypeError, ValueError) as exc:
+        raise _UsageError(str(exc)) from None
 
 
 def _backend_context(args: argparse.Namespace) -> object:
@@ -209,25 +227,46 @@ def _report(result: object, out: str) -> str:
 
 
 def _run(args: argparse.Namespace, checked: dict) -> int:
-    config = _config(args, checked["trackers"])
+    config = checked["config"]
     if args.jobs is None and args.quick and args.backend is None:
         args.jobs = 1
-    with _backend_context(args):
+    from mentaltrack.tasks.store import Store
+
+    with Store.open(args.out) as store, _backend_context(args):
         if args.command == "reproduce":
             from mentaltrack.tasks.reproduction import reproduce
 
-            result = reproduce(config, args.out, n_jobs=args.jobs, backend=args.backend,
+            result = reproduce(config, store.root, n_jobs=args.jobs, backend=args.backend,
                                progress=args.progress)
             print(_report(result, args.out))
         else:
             from mentaltrack.tasks.variants import run_variants, write_variants
 
-            res = run_variants(config, args.out, n_jobs=args.jobs, backend=args.backend,
+            res = run_variants(config, store, n_jobs=args.jobs, backend=args.backend,
                                progress=args.progress)
-            write_variants(res, args.out)
+            write_variants(res, store)
             print(f"mentaltrack: wrote {os.path.join(args.out, 'variants.json')} and "
                   f"variants.png ({len(res.rows)} rows)")
     return 0
+
+
+def _one_line_warnings(sub: str) -> object:
+    """A context in which each warning is printed as one line: ``<sub>: warning: ...``."""
+    import contextlib
+    import warnings
+
+    @contextlib.contextmanager
+    def context() -> object:
+        with warnings.catch_warnings():
+            def show(message: object, category: type, filename: str, lineno: int,
+                     file: object = None, line: object = None) -> None:
+                text = " ".join(str(message).split())
+                print(f"{sub}: warning: {text}", file=sys.stderr)
+
+            warnings.showwarning = show
+            yield
+
+    return context()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -241,7 +280,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        Exit status: 0 on success, 2 for bad arguments, 130 when interrupted.
+        Exit status: 0 on success, 2 for bad arguments or an output folder in
+        use by another process, 130 when interrupted.
     """
     parser = build_parser()
     try:
@@ -254,8 +294,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _UsageError as exc:
         print(f"{sub}: error: {exc}", file=sys.stderr)
         return 2
+    from mentaltrack.tasks.store import FolderInUseError
+
     try:
-        return _run(args, checked)
+        with _one_line_warnings(sub):
+            return _run(args, checked)
+    except FolderInUseError as exc:
+        print(f"{sub}: error: argument --out: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"{sub}: interrupted; finished runs are kept in "
               f"{os.path.join(args.out, 'runs')} - rerun the same command to resume",

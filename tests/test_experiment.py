@@ -355,7 +355,7 @@ def test_trained_models_are_kept_and_only_missing_training_is_done(tmp_path):
                                                          (3, (0, 1, 2))]
     runs_dir = tmp_path / "runs" / cfg.key()
     model_dir = tmp_path / "models" / cfg.training_key()
-    assert len(list(model_dir.glob("gain-model-stage*-run*.pkl"))) == 9
+    assert len(list(model_dir.glob("gain-model-stage*-run*.npz"))) == 9
     # records lost, models kept: test again, train nothing
     for r in range(3):
         (runs_dir / f"gain-stage3-run{r}.json").unlink()
@@ -364,7 +364,7 @@ def test_trained_models_are_kept_and_only_missing_training_is_done(tmp_path):
     assert TRAIN_CALLS == [] and len(second.computed) == 3
     # record and model of stage 3, run 1 lost: only that training, from stage 2's model
     (runs_dir / "gain-stage3-run1.json").unlink()
-    (model_dir / "gain-model-stage3-run1.pkl").unlink()
+    (model_dir / "gain-model-stage3-run1.npz").unlink()
     TRAIN_CALLS.clear()
     third = run_experiment(cfg, tmp_path, specs=SPECS, n_jobs=1)
     assert [(s, runs) for s, runs, _ in TRAIN_CALLS] == [(3, (1,))]
@@ -374,7 +374,7 @@ def test_trained_models_are_kept_and_only_missing_training_is_done(tmp_path):
     assert [r.to_json() for r in third.records] == [r.to_json() for r in first.records]
     # a damaged model is trained again
     (runs_dir / "gain-stage1-run0.json").unlink()
-    (model_dir / "gain-model-stage1-run0.pkl").write_bytes(b"garbage")
+    (model_dir / "gain-model-stage1-run0.npz").write_bytes(b"garbage")
     TRAIN_CALLS.clear()
     fourth = run_experiment(cfg, tmp_path, specs=SPECS, n_jobs=1)
     assert [(s, runs) for s, runs, _ in TRAIN_CALLS] == [(1, (0,))]

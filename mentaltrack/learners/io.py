@@ -158,8 +158,10 @@ def _parse_archive(data: bytes, name: str, what: str = "mentaltrack archive"
         with loaded as npz:
             contents = {k: npz[k] for k in npz.files}
     except Exception as exc:  # any parse failure of foreign bytes: zip, npy, a pickle refused
-        raise ValueError(f"{name} is not a readable {what} (corrupt or not npz): "
-                         f"{type(exc).__name__}: {exc}") from None
+        why = ("it holds pickled data, which is never loaded" if "pickle" in str(exc)
+               else f"{type(exc).__name__}: {exc}")
+        raise ValueError(f"{name} is not a readable {what} (corrupt or not npz: {why})"
+                         ) from None
     if "header" not in contents:
         raise ValueError(f"{name} is not a {what}: it has no header")
     raw = contents.pop("header")

@@ -17,15 +17,21 @@
 With an output folder, each finished (tracker, stage, run) is written to the
 folder's :class:`~mentaltrack.tasks.store.Store` as soon as it is done; a rerun
 loads those and computes only what is missing, and gives the same result bit
-for bit.
+for bit. Before any work, the arguments are checked and the memory and disk
+the sweep needs are estimated (:func:`estimate_resources`): a sweep this
+machine cannot hold is refused with one line, before anything is created.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -42,12 +48,15 @@ from mentaltrack.tasks.protocol import mental_tracking_trip
 from mentaltrack.tasks.registry import BuildContext, TrackerSpec, TrainContext, resolve_specs
 from mentaltrack.tasks.results import ExperimentResult
 from mentaltrack.tasks.scoring import choose, summarise_choices
-from mentaltrack.tasks.store import RunRecord, Store, Trained
+from mentaltrack.tasks.store import RunRecord, Store, Trained, check_output_dir
 from mentaltrack.trackers.base import MentalTracker
 
 __all__ = [
     "evaluate_run",
     "run_experiment",
+    "ResourceEstimate",
+    "estimate_resources",
+    "check_resources",
 ]
 
 
@@ -154,6 +163,7 @@ def _trained_stages(config: ExperimentConfig, k: int) -> list[int]:
     return list(range(1, k + 1))
 
 
+
 def _train_chain(
     config: ExperimentConfig,
     spec: TrackerSpec,
@@ -163,14 +173,18 @@ def _train_chain(
     """Train what ``want`` needs and ``cached`` lacks.
 
     Returns ``(models, new)``: ``models[(k, r)] = (model, training dict)`` for
-    every wanted (stage tested, run), and ``new[(s, r)]`` the trainings made
-    here (``s`` the stage trained, 0 for all at once).
+    every wanted (stage tested, run), and ``new[(s, r)] = (arrays, meta, info)``
+    the trainings made here (``s`` the stage trained, 0 for all at once),
+    encoded by the spec's codec. Every model used -- for the test and as the
+    next stage's start -- is ``decode(encode(model))``, exactly what a later
+    call loads from the folder.
     """
     opts = dict(config.tracker_options.get(spec.name, {}))
     if spec.train is None:
         raise TypeError(f"tracker {spec.name!r} does not learn (its spec has no train)")
+    codec = spec.model_codec
     have: dict[tuple[int, int], Trained] = dict(cached)
-    new: dict[tuple[int, int], Trained] = {}
+    new: dict[tuple[int, int], tuple] = {}
     needed = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
     for s in sorted({s for s, _ in needed}):
         runs = tuple(r for s2, r in needed if s2 == s and (s, r) not in have)
@@ -189,8 +203,10 @@ def _train_chain(
                 f"{str(out)[:200]}"
             )
         for r, t in zip(runs, out, strict=True):
-            t = Trained(t.model, json_ready(dict(t.info), "Trained.info"))
-            have[(s, r)] = new[(s, r)] = t
+            info = json_ready(dict(t.info), "Trained.info")
+            model, arrays, meta = codec.round_trip(t.model)
+            have[(s, r)] = Trained(model, info)
+            new[(s, r)] = (arrays, meta, info)
     models = {}
     for k, r in want:
         chain = [have[(s, r)] for s in _trained_stages(config, k)]
@@ -204,25 +220,236 @@ def _train_and_test(
     spec: TrackerSpec,
     want: tuple[tuple[int, int], ...],
     cached: Mapping[tuple[int, int], Trained],
-) -> tuple[list[RunRecord], dict]:
+    caller: int | None = None,
+) -> dict:
     """Train a batch of runs and test the (stage, run) pairs in ``want``."""
+    _exit_with_parent(caller)
     models, new = _train_chain(config, spec, want, cached)
     recs = [evaluate_run(config, spec, k, r, *models[(k, r)]) for k, r in want]
     return {"tracker": spec.name, "records": recs, "trained": new}
 
 
+def _test_one(config: ExperimentConfig, spec: TrackerSpec, k: int, r: int,
+              caller: int | None = None) -> dict:
+    """Test one (stage, run) of a tracker that does not learn."""
+    _exit_with_parent(caller)
+    return {"tracker": spec.name, "records": [evaluate_run(config, spec, k, r)], "trained": {}}
+
+
+_WATCHING: list[int] = []  # the caller watched by this worker process (at most one)
+
+
+def _exit_with_parent(caller: int | None) -> None:
+    """In a worker process started by the caller, exit as soon as the caller dies.
+
+    A process pool's workers (loky) otherwise outlive a caller killed with
+    SIGKILL for minutes, holding its stdout. Only a direct child of the
+    caller watches: not the caller itself, not a thread, not a remote worker.
+    """
+    if caller is None or os.getpid() == caller or _WATCHING or os.getppid() != caller:
+        return
+    _WATCHING.append(caller)
+
+    def watch() -> None:
+        while os.getppid() == caller:
+            time.sleep(0.2)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="mentaltrack-exit-with-parent", daemon=True).start()
+
+
 #: little more than one run, so small sweeps train in one batch.
 _MIN_BATCH = 4
+#: At most this many runs in one training batch: it bounds a batch's memory
+#: whatever the number of runs (a batch gives each run what it gets alone).
+_MAX_BATCH = 16
 
 
 def _chunks(items: Sequence, n: int) -> list[tuple]:
-    n = max(1, min(n, len(items) // _MIN_BATCH))
+    n = max(1, min(n, len(items) // _MIN_BATCH), -(-len(items) // _MAX_BATCH))
     return [tuple(items[i::n]) for i in range(n)]
+
+
+# ---------------------------------------------------------------- resources
+#: Estimated bytes kept in memory by the sweep per (tracker, stage, run), and
+#: per location of it (measured: about 2.8 kB for a record of 20 locations).
+_TRIP_MEMORY = (2048, 128)
+#: Estimated bytes of a record file, and per location (about 4 kB at 20
+#: locations, with a learning tracker's training facts).
+_TRIP_DISK = (4096, 128)
+#: Estimated bytes of a trained model file (the learned pair's: about 6 kB).
+_MODEL_DISK = 16384
+
+
+@dataclass(frozen=True)
+class ResourceEstimate:
+    """What a sweep needs, estimated before any work (:func:`estimate_resources`).
+
+    Attributes
+    ----------
+    trips : int
+        Test trips, one per (tracker, stage, run).
+    trainings : int
+        Trainings of learning trackers, one per (tracker, stage trained, run).
+    memory_bytes : int
+        Memory the records take in the calling process at the end, bytes.
+    disk_bytes : int
+        Size of the records and models written to an output folder, bytes.
+    """
+
+    trips: int
+    trainings: int
+    memory_bytes: int
+    disk_bytes: int
+
+
+def estimate_resources(
+    config: ExperimentConfig, specs: Mapping[str, TrackerSpec] | None = None
+) -> ResourceEstimate:
+    """Estimate the memory and disk a sweep needs (without allocating any of it).
+
+    Parameters
+    ----------
+    config : ExperimentConfig
+        The experiment.
+    specs : dict of str to TrackerSpec, optional
+        Trackers beyond the library's, to tell which learn.
+
+    Returns
+    -------
+    ResourceEstimate
+
+    Notes
+    -----
+    The records of every trip are kept in memory until the sweep is scored;
+    a training batch holds at most 16 runs whatever ``config.runs``, so its
+    memory does not grow with the number of runs and is not counted.
+    """
+    available = resolve_specs(config, specs)
+    trips = len(config.trackers) * len(config.stages) * config.runs
+    per_run = {"staged": max(config.stages), "independent": len(config.stages),
+               "all_at_once": 1}[config.curriculum]
+    learners = sum(1 for n in config.trackers if available[n].train is not None)
+    trainings = learners * per_run * config.runs
+    n = config.scene.n_locations
+    return ResourceEstimate(
+        trips=trips,
+        trainings=trainings,
+        memory_bytes=trips * (_TRIP_MEMORY[0] + _TRIP_MEMORY[1] * n),
+        disk_bytes=trips * (_TRIP_DISK[0] + _TRIP_DISK[1] * n) + trainings * _MODEL_DISK,
+    )
+
+
+def _bytes(n: float) -> str:
+    """A size in the largest binary unit below it, e.g. ``'7.6 GiB'``."""
+    units = ("B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB", "ZiB")
+    i = 0
+    while n >= 1024 and i < len(units) - 1:
+        n /= 1024
+        i += 1
+    return f"{n:.0f} B" if i == 0 else f"{n:.1f} {units[i]}"
+
+
+def _physical_memory() -> int | None:
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+        return None
+
+
+def check_resources(
+    config: ExperimentConfig | Sequence[ExperimentConfig],
+    out: str | os.PathLike | None = None,
+    specs: Mapping[str, TrackerSpec] | None = None,
+) -> ResourceEstimate:
+    """Refuse, before any work, a sweep this machine cannot hold.
+
+    Parameters
+    ----------
+    config : ExperimentConfig or sequence of ExperimentConfig
+        The experiment, or the experiments of one sweep (their needs add up:
+        :func:`~mentaltrack.tasks.run_variants` keeps every result).
+    out : str or path-like, optional
+        The output folder (or where it will be created): the free space of
+        its disk must hold the records and models.
+    specs : dict of str to TrackerSpec, optional
+        Trackers beyond the library's.
+
+    Returns
+    -------
+    ResourceEstimate
+        The estimate (summed over the experiments), when it fits.
+
+    Raises
+    ------
+    ValueError
+        Naming ``runs`` when the records would not fit in this machine's
+        physical memory, or in the free space of ``out``'s disk.
+    """
+    configs = [config] if isinstance(config, ExperimentConfig) else list(config)
+    if not configs or not all(isinstance(c, ExperimentConfig) for c in configs):
+        raise TypeError(f"config must be an ExperimentConfig or a sequence of them, got "
+                        f"{config!r:.200}")
+    parts = [estimate_resources(c, specs) for c in configs]
+    est = ResourceEstimate(*(sum(getattr(e, f) for e in parts) for f in
+                             ("trips", "trainings", "memory_bytes", "disk_bytes")))
+    runs = configs[0].runs
+    what = f"{runs} runs give {est.trips} test trips"
+    mem = _physical_memory()
+    if mem is not None and est.memory_bytes > mem:
+        fit = max(1, runs * mem // max(est.memory_bytes, 1))
+        raise ValueError(
+            f"runs must be at most about {fit} on this machine, got {runs}: {what}, whose "
+            f"records would take about {_bytes(est.memory_bytes)} of memory, and it has "
+            f"{_bytes(mem)}"
+        )
+    if out is not None:
+        p = Path(out).absolute()
+        while not p.exists() and p != p.parent:
+            p = p.parent
+        try:
+            free: int | None = shutil.disk_usage(p).free
+        except OSError:
+            free = None
+        if free is not None and est.disk_bytes > free:
+            fit = max(1, runs * free // max(est.disk_bytes, 1))
+            raise ValueError(
+                f"runs must be at most about {fit} for the free space of {str(out)!r}, got "
+                f"{runs}: {what}, whose records and models would take about "
+                f"{_bytes(est.disk_bytes)}, and {_bytes(free)} is free"
+            )
+    return est
+
+
+def _check_arguments(
+    config: Any,
+    out: Any,
+    specs: Mapping[str, TrackerSpec] | None,
+    n_jobs: Any,
+    backend: Any,
+    progress: Any,
+) -> tuple[dict[str, TrackerSpec], int | None]:
+    """Every check of :func:`run_experiment`, before any work: ``(specs, n_jobs)``."""
+    if not isinstance(config, ExperimentConfig):
+        raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
+    available = resolve_specs(config, specs)
+    if n_jobs is not None:
+        n_jobs = check_int("n_jobs", n_jobs)
+        if n_jobs == 0:
+            raise ValueError("n_jobs must be a non-zero integer (-1 for all cores), got 0")
+    if backend is not None and not isinstance(backend, str):
+        raise TypeError(f"backend must be a str or None, got {backend!r}")
+    if not isinstance(progress, (bool, np.bool_)):
+        raise TypeError(f"progress must be a bool, got {progress!r}")
+    if out is not None and not isinstance(out, Store):
+        check_output_dir(out, create=False)
+    check_resources(config, out.root if isinstance(out, Store) else out, specs)
+    return available, n_jobs
 
 
 def run_experiment(
     config: ExperimentConfig,
-    out: str | os.PathLike | None = None,
+    out: str | os.PathLike | Store | None = None,
     *,
     specs: Mapping[str, TrackerSpec] | None = None,
     n_jobs: int | None = None,
@@ -235,9 +462,12 @@ def run_experiment(
     ----------
     config : ExperimentConfig
         The experiment.
-    out : str or path-like, optional
-        Output folder. Finished runs are kept in ``out/runs/<config.key()>/``
-        and reused by a later call; without it nothing is written.
+    out : str, path-like or Store, optional
+        Output folder (or its open :class:`~mentaltrack.tasks.store.Store`).
+        Finished runs are kept in ``out/runs/<config.key()>/`` and reused by
+        a later call; without it nothing is written. The folder is locked for
+        the call: another process gets
+        :class:`~mentaltrack.tasks.store.FolderInUseError`.
     specs : dict of str to TrackerSpec, optional
         Trackers to use in addition to (or instead of) the library's
         (:func:`tracker_specs`), by name.
@@ -255,41 +485,53 @@ def run_experiment(
     -------
     ExperimentResult
 
+    Raises
+    ------
+    ValueError, TypeError
+        For a bad argument, or a sweep too large for this machine
+        (:func:`check_resources`), before anything is created.
+
     Notes
     -----
     Jobs: each learning tracker is trained in as many batches of runs as
     there are jobs, but not in batches of fewer than 4 runs (a vectorised
-    batch costs little more than one run); each batch runs the whole
-    curriculum and then its test trips. Every other (tracker, stage, run) is
-    one job. Records are written
-    by the calling process as results arrive, so an interrupted call keeps
-    every finished run. Trained models are kept too (pickled, in
-    ``out/models/<config.training_key()>/<tracker>-model-stage<s>-run<r>.pkl``,
+    batch costs little more than one run) nor of more than 16 (a batch's
+    memory stays bounded); each batch runs the whole curriculum and then its
+    test trips. Every other (tracker, stage, run) is one job. Records are
+    written by the calling process as results arrive, so an interrupted call
+    keeps every finished run. Trained models are kept too (as arrays plus
+    JSON, by the spec's :class:`~mentaltrack.tasks.store.ModelCodec`, in
+    ``out/models/<config.training_key()>/<tracker>-model-stage<s>-run<r>.npz``,
     ``s = 0`` for all at once): a rerun trains only what is missing, and
-    variants that differ only in the test share their training. The keys
-    cover the configuration and the library's version, not the code: after
-    changing a tracker's code, use a fresh ``out`` (or delete ``out/runs`` and
-    ``out/models``).
+    variants that differ only in the test share their training. A damaged
+    record or model is recomputed with a
+    :class:`~mentaltrack.tasks.store.DamagedFileWarning`. The keys cover the
+    configuration and the library's version, not the code: after changing a
+    tracker's code, use a fresh ``out`` (or delete ``out/runs`` and
+    ``out/models``). Worker processes exit when the calling process dies.
     """
     t0 = time.perf_counter()
-    if not isinstance(config, ExperimentConfig):
-        raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
-    available = resolve_specs(config, specs)
-    if n_jobs is not None:
-        n_jobs = check_int("n_jobs", n_jobs)
-        if n_jobs == 0:
-            raise ValueError("n_jobs must be a non-zero integer (-1 for all cores), got 0")
-    if backend is not None and not isinstance(backend, str):
-        raise TypeError(f"backend must be a str or None, got {backend!r}")
-    if not isinstance(progress, (bool, np.bool_)):
-        raise TypeError(f"progress must be a bool, got {progress!r}")
-    store = None if out is None else Store.open(out, config)
+    available, n_jobs = _check_arguments(config, out, specs, n_jobs, backend, progress)
+    if out is None:
+        return _sweep(config, None, available, n_jobs, backend, progress, t0)
+    with Store.open(out.root if isinstance(out, Store) else out) as store:
+        return _sweep(config, store, available, n_jobs, backend, progress, t0)
 
+
+def _sweep(
+    config: ExperimentConfig,
+    store: Store | None,
+    available: Mapping[str, TrackerSpec],
+    n_jobs: int | None,
+    backend: str | None,
+    progress: bool,
+    t0: float,
+) -> ExperimentResult:
+    """The sweep of :func:`run_experiment`, its arguments checked."""
     wanted = [(n, k, r) for n in config.trackers for k in config.stages for r in range(config.runs)]
     done: dict = {}
     if store is not None:
-        done = store.load_records(wanted)
-        store.open_runs()
+        done = store.load_records(config, wanted)
     missing = [w for w in wanted if w not in done]
 
     import joblib
@@ -297,6 +539,7 @@ def run_experiment(
 
     ctx = joblib.parallel_config(backend=backend) if backend is not None else nullcontext()
     computed: list[tuple[str, int, int]] = []
+    caller = os.getpid()
     with ctx:
         jobs_n = n_jobs if n_jobs is not None else -1
         parallel = joblib.Parallel(n_jobs=jobs_n, return_as="generator_unordered")
@@ -309,14 +552,16 @@ def run_experiment(
             if not mine:
                 continue
             if spec.train is None:
-                tasks += [joblib.delayed(_test_one)(config, spec, k, r) for k, r in mine]
+                tasks += [joblib.delayed(_test_one)(config, spec, k, r, caller) for k, r in mine]
             else:
                 runs = sorted({r for _, r in mine})
                 for chunk in _chunks(runs, width):
                     want = tuple((k, r) for k, r in mine if r in chunk)
-                    keys = {(s, r) for k, r in want for s in _trained_stages(config, k)}
-                    cached = {} if store is None else store.load_models(name, keys)
-                    tasks.append(joblib.delayed(_train_and_test)(config, spec, want, cached))
+                    keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
+                    cached = ({} if store is None else
+                              store.load_models(config, name, keys, spec.model_codec))
+                    tasks.append(joblib.delayed(_train_and_test)(config, spec, want, cached,
+                                                                 caller))
                     training.append(name)
         with tqdm(total=len(missing), desc="mentaltrack runs", unit="run",
                   disable=not progress, leave=False) as bar:
@@ -330,11 +575,12 @@ def run_experiment(
                             f"training {', '.join(dict.fromkeys(training))}" if training else ""
                         )
                     if store is not None:
-                        store.save_models(job["tracker"], job["trained"])
+                        store.save_models(config, job["tracker"], job["trained"],
+                                          available[job["tracker"]].model_codec)
                     for rec in job["records"]:
                         key = (rec.tracker, rec.stage, rec.run)
                         if store is not None:
-                            store.save_record(rec)
+                            store.save_record(config, rec)
                         done[key] = rec
                         computed.append(key)
                         bar.update(1)
@@ -348,14 +594,11 @@ def run_experiment(
             summaries[name][k] = summarise_choices(
                 chosen, scene.target, scene.egocentric_prediction, scene.occluded()
             )
+    order = {w: i for i, w in enumerate(wanted)}
     return ExperimentResult(
         config=config,
         records=records,
         summaries=summaries,
-        computed=tuple(sorted(computed, key=wanted.index)),
+        computed=tuple(sorted(computed, key=order.__getitem__)),
         seconds=time.perf_counter() - t0,
     )
-
-
-def _test_one(config: ExperimentConfig, spec: TrackerSpec, k: int, r: int) -> dict:
-    return {"tracker": spec.name, "records": [evaluate_run(config, spec, k, r)], "trained": {}}

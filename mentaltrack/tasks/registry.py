@@ -20,7 +20,7 @@ import numpy as np
 from mentaltrack.dynamics import Abilities
 from mentaltrack.sensors import Camera, Odometry
 from mentaltrack.tasks.config import ExperimentConfig, instruments
-from mentaltrack.tasks.store import Trained
+from mentaltrack.tasks.store import PLAIN_DATA, ModelCodec, Trained
 from mentaltrack.trackers.base import MentalTracker
 
 __all__ = [
@@ -30,6 +30,7 @@ __all__ = [
     "TrackerSpec",
     "tracker_specs",
     "resolve_specs",
+    "LEARNED_PAIR",
 ]
 
 #: Further trackers that can be named but are not run by default.
@@ -123,12 +124,18 @@ class TrackerSpec:
         ``check(config: ExperimentConfig) -> None``, raising ``ValueError`` or
         ``TypeError`` when the configuration does not suit this tracker
         (e.g. unknown ``training`` entries); called before any work.
+    codec : ModelCodec or None
+        How the trained models (``Trained.model``) are stored as arrays plus
+        JSON in an output folder and rebuilt; None means
+        :data:`~mentaltrack.tasks.store.PLAIN_DATA` (the model is plain data:
+        arrays, numbers, str, lists, dicts ...). Never pickled.
     """
 
     name: str
     build: Callable[[BuildContext], MentalTracker]
     train: Callable[[TrainContext], Sequence[Trained]] | None = None
     check: Callable[[ExperimentConfig], None] | None = None
+    codec: ModelCodec | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -139,6 +146,13 @@ class TrackerSpec:
             raise TypeError(f"train must be callable or None, got {self.train!r}")
         if self.check is not None and not callable(self.check):
             raise TypeError(f"check must be callable or None, got {self.check!r}")
+        if self.codec is not None and not isinstance(self.codec, ModelCodec):
+            raise TypeError(f"codec must be a ModelCodec or None, got {self.codec!r}")
+
+    @property
+    def model_codec(self) -> ModelCodec:
+        """The codec of the trained models: :attr:`codec`, or ``PLAIN_DATA``."""
+        return PLAIN_DATA if self.codec is None else self.codec
 
 
 def tracker_specs() -> dict[str, TrackerSpec]:
@@ -150,7 +164,8 @@ def tracker_specs() -> dict[str, TrackerSpec]:
         ``learned``, ``ekf``, ``mpc`` and ``servo``.
     """
     return {
-        "learned": TrackerSpec("learned", _learned_build, _learned_train, _learned_check),
+        "learned": TrackerSpec("learned", _learned_build, _learned_train, _learned_check,
+                               LEARNED_PAIR),
         "ekf": TrackerSpec("ekf", _ekf_build),
         "mpc": TrackerSpec("mpc", _mpc_build),
         "servo": TrackerSpec("servo", _servo_build),
@@ -158,6 +173,32 @@ def tracker_specs() -> dict[str, TrackerSpec]:
 
 
 _TRAINING_KEYS = ("teacher", "experience")
+
+
+def _pair_encode(pair: Any) -> tuple[dict, dict]:
+    from mentaltrack.learners import LearnedPair
+    from mentaltrack.learners.io import pairs_to_arrays
+
+    if not isinstance(pair, LearnedPair):
+        raise TypeError(f"the learned tracker's model must be a LearnedPair, got "
+                        f"{type(pair).__name__}")
+    return pairs_to_arrays([pair])
+
+
+def _pair_decode(arrays: Any, meta: dict) -> Any:
+    from mentaltrack.learners.io import pairs_from_arrays
+
+    pairs = pairs_from_arrays(arrays, meta, name="the learned model")
+    if len(pairs) != 1:
+        raise ValueError(f"the learned model must hold 1 pair, got {len(pairs)}")
+    return pairs[0]
+
+
+#: The codec of the learned tracker's models: one
+#: :class:`~mentaltrack.learners.LearnedPair` as the arrays and JSON of
+#: :func:`mentaltrack.learners.io.pairs_to_arrays` (the format of
+#: :func:`~mentaltrack.learners.save_pairs`).
+LEARNED_PAIR = ModelCodec("learned-pair", _pair_encode, _pair_decode)
 
 
 def _learned_setup(training: Mapping[str, Any]) -> tuple[Any, Any]:
@@ -275,8 +316,8 @@ def resolve_specs(
     Raises
     ------
     ValueError
-        When ``config.trackers`` names an unknown tracker, or a spec's
-        ``check`` refuses the configuration.
+        When ``config.trackers`` or ``config.tracker_options`` names an
+        unknown tracker, or a spec's ``check`` refuses the configuration.
     TypeError
         When ``specs`` is not a mapping of names to :class:`TrackerSpec`.
     """
@@ -293,6 +334,12 @@ def resolve_specs(
     if unknown:
         raise ValueError(
             f"config.trackers must name known trackers {sorted(available)}, got unknown {unknown}"
+        )
+    unknown = sorted(n for n in config.tracker_options if n not in available)
+    if unknown:
+        raise ValueError(
+            f"config.tracker_options must name known trackers {sorted(available)}, got options "
+            f"for unknown {unknown}"
         )
     for name in config.trackers:
         if available[name].check is not None:

@@ -1,8 +1,10 @@
 """``mentaltrack reproduce``: the paper's three-cups experiment end to end.
 
-:func:`reproduce` runs the sweep (:func:`~mentaltrack.tasks.experiment.run_experiment`)
-and then :func:`write_outputs`: the figures 5-7 and the trackers' comparison,
-``choices.csv`` and, last, ``summary.json``.
+:func:`reproduce` checks its arguments, locks the output folder, runs the sweep
+(:func:`~mentaltrack.tasks.experiment.run_experiment`) and then
+:func:`write_outputs`: the figures 5-7 and the trackers' comparison,
+``choices.csv`` and ``summary.json``, published as one commit of the folder's
+:class:`~mentaltrack.tasks.store.Store` (manifest ``reproduce.manifest.json``).
 """
 
 from __future__ import annotations
@@ -14,29 +16,29 @@ from collections.abc import Mapping
 
 from mentaltrack.dynamics._validation import check_nonnegative
 from mentaltrack.tasks.config import ExperimentConfig
-from mentaltrack.tasks.experiment import run_experiment
+from mentaltrack.tasks.experiment import _check_arguments, run_experiment
 from mentaltrack.tasks.registry import TrackerSpec
 from mentaltrack.tasks.results import ExperimentResult
-from mentaltrack.tasks.store import atomic_write, check_output_dir
+from mentaltrack.tasks.store import Store
 
 __all__ = ["write_outputs", "reproduce"]
 
 
 def write_outputs(
     result: ExperimentResult,
-    out: str | os.PathLike,
+    out: str | os.PathLike | Store,
     *,
     tracker: str | None = None,
     started: float | None = None,
 ) -> dict:
-    """Write the four figures, ``choices.csv`` and ``summary.json``, each atomically.
+    """Write the four figures, ``choices.csv`` and ``summary.json`` as one commit.
 
     Parameters
     ----------
     result : ExperimentResult
         What :func:`run_experiment` returned.
-    out : str or path-like
-        Output folder (created if missing).
+    out : str, path-like or Store
+        Output folder (created if missing), or its open store.
     tracker : str, optional
         Tracker shown in figures 5-7; default ``"learned"`` if it was run,
         else the first tracker.
@@ -48,22 +50,27 @@ def write_outputs(
     Returns
     -------
     dict
-        The summary written. ``summary.json`` is written last, so its presence
-        means every output is complete.
+        The summary written. The outputs are published together with their
+        manifest ``reproduce.manifest.json``, written last
+        (:meth:`Store.commit <mentaltrack.tasks.store.Store.commit>`): an
+        interrupted call leaves the previous outputs whole.
     """
     if not isinstance(result, ExperimentResult):
         raise TypeError(f"result must be an ExperimentResult, got {type(result).__name__}")
     if tracker is not None and tracker not in result.config.trackers:
         raise ValueError(f"tracker must be one of {result.config.trackers}, got {tracker!r}")
-    folder = check_output_dir(out)
+    if started is not None:
+        check_nonnegative("started", started)
     from mentaltrack.tasks import figures
 
-    figures.write_figures(result, folder, tracker=tracker)
-    atomic_write(folder / "choices.csv", result.choices_csv())
-    summary = result.summary_dict()
-    if started is not None:
-        summary["seconds"] = time.perf_counter() - check_nonnegative("started", started)
-    atomic_write(folder / "summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    with Store.open(out.root if isinstance(out, Store) else out) as store:
+        with store.commit("reproduce") as commit:
+            figures.write_figures(result, commit.folder, tracker=tracker)
+            commit.write("choices.csv", result.choices_csv())
+            summary = result.summary_dict()
+            if started is not None:
+                summary["seconds"] = time.perf_counter() - started
+            commit.write("summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
     return summary
 
 
@@ -84,7 +91,9 @@ def reproduce(
         Default ``ExperimentConfig()`` (10 runs, every tracker, stages 1-3).
     out : str or path-like
         Output folder: ``summary.json``, ``choices.csv``, ``figure5.png``,
-        ``figure6.png``, ``figure7.png``, ``trackers.png`` and ``runs/``.
+        ``figure6.png``, ``figure7.png``, ``trackers.png``,
+        ``reproduce.manifest.json``, ``runs/`` and ``models/`` (see
+        :mod:`mentaltrack.tasks.store`). It is locked for the call.
     specs : dict of str to TrackerSpec, optional
         Extra or replacement trackers (see :func:`run_experiment`).
     n_jobs : int, optional
@@ -97,6 +106,15 @@ def reproduce(
     Returns
     -------
     ExperimentResult
+
+    Raises
+    ------
+    ValueError, TypeError
+        For a bad argument or a sweep too large for this machine, before
+        anything is created.
+    FolderInUseError
+        When another process holds the folder
+        (:class:`~mentaltrack.tasks.store.FolderInUseError`).
 
     Notes
     -----
@@ -111,11 +129,10 @@ def reproduce(
     """
     t0 = time.perf_counter()
     config = ExperimentConfig() if config is None else config
-    if not isinstance(config, ExperimentConfig):
-        raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
-    check_output_dir(out)
-    result = run_experiment(
-        config, out, specs=specs, n_jobs=n_jobs, backend=backend, progress=progress
-    )
-    write_outputs(result, out, started=t0)
+    _check_arguments(config, out, specs, n_jobs, backend, progress)  # before creating anything
+    with Store.open(out) as store:
+        result = run_experiment(
+            config, store, specs=specs, n_jobs=n_jobs, backend=backend, progress=progress
+        )
+        write_outputs(result, store, started=t0)
     return result

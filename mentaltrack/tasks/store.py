@@ -1,26 +1,63 @@
-"""What an output folder holds: run records, trained models, atomic writes.
+"""What an output folder holds, and the only code that writes it.
 
-Layout of a folder ``DIR`` (see :class:`Store`):
+Layout of a folder ``DIR`` (see :class:`Store`; :doc:`/output_folder` explains it
+for users):
 
-- ``DIR/runs/<config key>/config.json`` -- the configuration of the records beside it;
+- ``DIR/.mentaltrack.lock`` -- the folder's lock: one process at a time
+  writes the folder (:meth:`Store.open`); it holds the holder's process id;
+- ``DIR/runs/<config key>/config.json`` -- the configuration of the records
+  beside it (for the reader; nothing trusts it);
 - ``DIR/runs/<config key>/<tracker>-stage<k>-run<r>.json`` -- one
-  :class:`RunRecord` per finished test trip;
-- ``DIR/models/<training key>/<tracker>-model-stage<s>-run<r>.pkl`` -- one
+  :class:`RunRecord` per finished test trip, as JSON (format
+  ``mentaltrack.run-record``);
+- ``DIR/models/<training key>/<tracker>-model-stage<s>-run<r>.npz`` -- one
   :class:`Trained` per trained (stage, run) of a learning tracker (``s = 0``
-  for the all-at-once training);
-- the outputs of a command (``summary.json``, ``choices.csv``, figures) at the top.
+  for the all-at-once training), as a checksummed archive of arrays plus JSON
+  (format ``mentaltrack.model``; :func:`mentaltrack.learners.io.encode_archive`);
+- the outputs of each command (``summary.json``, ``choices.csv``, figures,
+  ``variants.json`` ...) at the top, with ``DIR/<command>.manifest.json``, the
+  digest of each of them, written last (:meth:`Store.commit`).
 
-Every file is written atomically (:func:`atomic_write`: a temporary file in the
-same folder, then ``os.replace``), so an interrupted run never leaves a
-half-written file; a damaged record is recomputed.
+What a folder holds is data, never code: nothing is unpickled, archives are
+read with ``allow_pickle=False``, and a model is rebuilt from its arrays and
+JSON by the :class:`ModelCodec` of the tracker that trained it.
+
+Every record and model carries a SHA-256 digest of its whole content and its
+*binding*: the configuration key, tracker, stage and run it belongs to. On
+reading, a file that is unreadable, not UTF-8, not the expected JSON or
+archive, of another format, fails its digest, is bound to another (key,
+tracker, stage, run), or whose content does not fit the configuration (e.g. a
+``chosen`` of the wrong length), is *damaged*: it is reported with one
+:class:`DamagedFileWarning` naming it and recomputed, never used and never a
+crash. Something that is not a regular file in a record's or model's place (a
+folder, say) is moved aside to ``<name>.damaged`` first. The digests detect
+damage and mix-ups, not a forger who recomputes them; since nothing is
+unpickled, a forged file can change numbers but cannot run code.
+
+Every file is written atomically (:func:`atomic_write`: a temporary file in
+the same folder, flushed, then ``os.replace``), so an interrupted run never
+leaves half a file. The outputs of a command are published as one commit:
+written into a staging folder, which is renamed to ``DIR/.commit-<command>``
+(the commit point), then moved into place, the old manifest removed first and
+the new one moved last. A commit interrupted after its commit point is
+finished by the next :meth:`Store.open`; one interrupted before it is thrown
+away, leaving the previous outputs and their manifest as they were. So a
+manifest present means every output it lists is of the same commit
+(:meth:`Store.verify_outputs` checks them).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
+import shutil
 import tempfile
-from collections.abc import Iterable, Mapping
+import threading
+import warnings
+import weakref
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +69,12 @@ from mentaltrack.tasks.config import RECORD_FORMAT, ExperimentConfig
 __all__ = [
     "RunRecord",
     "Trained",
+    "ModelCodec",
+    "PLAIN_DATA",
     "Store",
+    "Commit",
+    "FolderInUseError",
+    "DamagedFileWarning",
     "atomic_write",
     "check_output_dir",
 ]
@@ -40,24 +82,28 @@ __all__ = [
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
-
-@dataclass(frozen=True)
-class Trained:
-    """One run's outcome of training one stage.
-
-    Attributes
-    ----------
-    model : object
-        The trained model (picklable), given to the builder as ``model``.
-    info : dict
-        JSON-ready training facts; ``"steps"`` (int, the training steps taken
-        in this stage) is used for steps to criterion.
-    """
-
-    model: Any
-    info: dict
+#: Format names of the files the store writes.
+_RECORD_KIND = "mentaltrack.run-record"
+_MODEL_KIND = "mentaltrack.model"
+_MODEL_VERSION = 1
+_MANIFEST_KIND = "mentaltrack.outputs"
+_MANIFEST_VERSION = 1
+_LOCK_NAME = ".mentaltrack.lock"
+#: The temporary files of :func:`atomic_write` (``mkstemp``: 8 random characters).
+_TEMPORARY = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")
+#: The largest JSON file read (a record is a few kB): larger ones are damaged.
+_MAX_JSON_BYTES = 64 * 2**20
 
 
+class DamagedFileWarning(UserWarning):
+    """A file of an output folder was damaged or foreign; it is recomputed, never used."""
+
+
+class FolderInUseError(RuntimeError):
+    """Another process holds the output folder's lock."""
+
+
+# ------------------------------------------------------------------ records
 @dataclass(frozen=True)
 class RunRecord:
     """The result of one test trip: one (tracker, stage, run).
@@ -101,15 +147,16 @@ class RunRecord:
         """``<tracker>-stage<k>-run<r>.json``."""
         return _record_name(self.tracker, self.stage, self.run)
 
-    def to_json(self) -> str:
-        """The record as JSON text (floats written exactly, by ``repr``).
+    def to_dict(self) -> dict:
+        """The record as JSON-ready values (arrays as nested lists).
 
         Returns
         -------
-        str
+        dict
+            ``tracker, stage, run, chosen, view, belief, visible,
+            failed_steps, training``.
         """
-        d = {
-            "format": RECORD_FORMAT,
+        return {
             "tracker": self.tracker,
             "stage": self.stage,
             "run": self.run,
@@ -120,7 +167,75 @@ class RunRecord:
             "failed_steps": self.failed_steps,
             "training": self.training,
         }
-        return json.dumps(d, sort_keys=True) + "\n"
+
+    @classmethod
+    def from_dict(cls, data: Any, *, n_locations: int | None = None, n_cups: int = 3
+                  ) -> RunRecord:
+        """Rebuild a record from :meth:`to_dict`, checking every field.
+
+        Parameters
+        ----------
+        data : dict
+            As written by :meth:`to_dict`.
+        n_locations : int, optional
+            The number of locations the record must have (any when None).
+        n_cups : int
+            The number of cups.
+
+        Returns
+        -------
+        RunRecord
+
+        Raises
+        ------
+        ValueError
+            When a field is missing, of the wrong type or shape, or out of
+            range (a ``chosen`` index outside the cups, a non-finite bearing).
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"record must be a JSON object, got a {type(data).__name__}")
+        want = {"tracker", "stage", "run", "chosen", "view", "belief", "visible",
+                "failed_steps", "training"}
+        if set(data) - {"format"} != want:
+            raise ValueError(f"record must have the fields {sorted(want)}, got {sorted(data)}")
+        tracker = data["tracker"]
+        if not isinstance(tracker, str) or not tracker:
+            raise ValueError(f"record's tracker must be a name, got {tracker!r}")
+        ints = {}
+        for k in ("stage", "run", "failed_steps"):
+            v = data[k]
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"record's {k} must be an integer >= 0, got {v!r}")
+            ints[k] = v
+        chosen = _list_array("chosen", data["chosen"], np.int64, 1)
+        n = chosen.shape[0] if n_locations is None else n_locations
+        if chosen.shape != (n,):
+            raise ValueError(f"record's chosen must have {n} entries, got shape {chosen.shape}")
+        if ((chosen < 0) | (chosen >= n_cups)).any():
+            raise ValueError(f"record's chosen must be cup indices 0..{n_cups - 1}")
+        arrays = {}
+        for k, dtype in (("view", float), ("belief", float), ("visible", bool)):
+            a = _list_array(k, data[k], dtype, 2)
+            if a.shape != (n, n_cups):
+                raise ValueError(f"record's {k} must have shape ({n}, {n_cups}), got {a.shape}")
+            if dtype is float and not np.isfinite(a).all():
+                raise ValueError(f"record's {k} must be finite")
+            arrays[k] = a
+        training = data["training"]
+        if training is not None and not isinstance(training, dict):
+            raise ValueError(f"record's training must be an object or null, got {training!r:.80}")
+        return cls(tracker, ints["stage"], ints["run"], chosen, arrays["view"],
+                   arrays["belief"], arrays["visible"], ints["failed_steps"], training)
+
+    def to_json(self) -> str:
+        """The record as JSON text (floats written exactly, by ``repr``).
+
+        Returns
+        -------
+        str
+            :meth:`to_dict` with ``"format"``: :data:`RECORD_FORMAT`.
+        """
+        return json.dumps({"format": RECORD_FORMAT, **self.to_dict()}, sort_keys=True) + "\n"
 
     @classmethod
     def from_json(cls, text: str) -> RunRecord:
@@ -134,27 +249,222 @@ class RunRecord:
         Returns
         -------
         RunRecord
+
+        Raises
+        ------
+        ValueError
+            When the text is not JSON, not of format :data:`RECORD_FORMAT`, or
+            a field is wrong (see :meth:`from_dict`).
         """
+        if not isinstance(text, str):
+            raise TypeError(f"text must be a str, got {type(text).__name__}")
         d = json.loads(text)
-        if d.get("format") != RECORD_FORMAT:
-            raise ValueError(f"record format must be {RECORD_FORMAT}, got {d.get('format')!r}")
-        return cls(
-            tracker=str(d["tracker"]),
-            stage=int(d["stage"]),
-            run=int(d["run"]),
-            chosen=np.asarray(d["chosen"], dtype=np.int64),
-            view=np.asarray(d["view"], dtype=float),
-            belief=np.asarray(d["belief"], dtype=float),
-            visible=np.asarray(d["visible"], dtype=bool),
-            failed_steps=int(d["failed_steps"]),
-            training=d["training"],
-        )
+        if not isinstance(d, dict) or d.get("format") != RECORD_FORMAT:
+            got = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise ValueError(f"record format must be {RECORD_FORMAT}, got {got!r}")
+        return cls.from_dict(d)
+
+
+def _list_array(name: str, value: Any, dtype: Any, ndim: int) -> np.ndarray:
+    """A JSON nested list as an array of ``dtype`` (no silent casts of bools or floats)."""
+    try:
+        a = np.array(value)
+    except ValueError as exc:  # ragged
+        raise ValueError(f"record's {name} must be a regular array: {exc}") from None
+    kinds = {np.int64: "i", float: "if", bool: "b"}[dtype]
+    if a.ndim != ndim or (a.size and a.dtype.kind not in kinds):
+        raise ValueError(f"record's {name} must be a {ndim}-d array of {np.dtype(dtype).name}, "
+                         f"got dtype {a.dtype} and shape {a.shape}")
+    return a.astype(dtype)
 
 
 def _record_name(tracker: str, stage_: int, run: int) -> str:
     return f"{tracker}-stage{stage_}-run{run}.json"
 
 
+def _model_name(tracker: str, trained_stage: int, run: int) -> str:
+    return f"{tracker}-model-stage{trained_stage}-run{run}.npz"
+
+
+# ------------------------------------------------------------------- models
+@dataclass(frozen=True)
+class Trained:
+    """One run's outcome of training one stage.
+
+    Attributes
+    ----------
+    model : object
+        The trained model, given to the builder as ``model``. It is stored as
+        arrays plus JSON by the tracker's :class:`ModelCodec`: by default
+        (:data:`PLAIN_DATA`) it must be plain data -- NumPy arrays and scalars,
+        numbers, str, bool, None, and lists, tuples and str-keyed dicts of
+        them.
+    info : dict
+        JSON-ready training facts; ``"steps"`` (int, the training steps taken
+        in this stage) is used for steps to criterion.
+    """
+
+    model: Any
+    info: dict
+
+
+@dataclass(frozen=True)
+class ModelCodec:
+    """How a tracker's trained model becomes arrays plus JSON, and back.
+
+    Parameters
+    ----------
+    name : str
+        Name written in each model file; a file written by another codec is
+        damaged for this one.
+    encode : callable
+        ``encode(model) -> (arrays, meta)``: a dict of str to numeric or bool
+        NumPy arrays and a JSON-ready dict.
+    decode : callable
+        ``decode(arrays, meta) -> model``, the inverse of ``encode``; it
+        raises ``ValueError`` (or ``TypeError``/``KeyError``) on a content it
+        cannot rebuild from.
+
+    Notes
+    -----
+    The experiment uses ``decode(encode(model))`` for the test and for the
+    next stage's start even when the model is fresh from training, so a run
+    resumed from the folder is bit for bit the run computed at once.
+    """
+
+    name: str
+    encode: Callable[[Any], tuple[Mapping[str, np.ndarray], dict]]
+    decode: Callable[[Mapping[str, np.ndarray], dict], Any]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise TypeError(f"name must be a non-empty str, got {self.name!r}")
+        for k in ("encode", "decode"):
+            if not callable(getattr(self, k)):
+                raise TypeError(f"{k} must be callable, got {getattr(self, k)!r}")
+
+    def round_trip(self, model: Any) -> tuple[Any, dict[str, np.ndarray], dict]:
+        """Encode a model and decode it again.
+
+        Parameters
+        ----------
+        model : object
+            A trained model.
+
+        Returns
+        -------
+        model : object
+            ``decode(encode(model))``.
+        arrays : dict of str to numpy.ndarray
+            The encoded arrays (read-only copies).
+        meta : dict
+            The encoded JSON (a deep copy made of JSON values only).
+
+        Raises
+        ------
+        TypeError
+            When ``encode`` gives something else than arrays plus JSON.
+        """
+        out = self.encode(model)
+        if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[0], Mapping)
+                and isinstance(out[1], Mapping)):
+            raise TypeError(f"the {self.name!r} codec's encode must return (arrays, meta), got "
+                            f"{str(out)[:200]}")
+        arrays = {}
+        for k, v in out[0].items():
+            a = np.array(v)
+            if not isinstance(k, str) or a.dtype.kind not in "biuf":
+                raise TypeError(f"the {self.name!r} codec's arrays must be numeric NumPy arrays "
+                                f"with str names, got {k!r}: dtype {a.dtype}")
+            a.setflags(write=False)
+            arrays[k] = a
+        try:
+            meta = json.loads(json.dumps(dict(out[1])))
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"the {self.name!r} codec's meta must hold JSON values only: "
+                            f"{exc}") from None
+        return self.decode(arrays, meta), arrays, meta
+
+
+def _encode_plain(value: Any, arrays: dict, where: str) -> Any:
+    if value is None or isinstance(value, (bool, str)):
+        return {"json": value}
+    if isinstance(value, int) and not isinstance(value, bool):
+        return {"json": value}
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise TypeError(f"{where} must hold finite floats outside arrays, got {value!r} "
+                            "(put it in a NumPy array)")
+        return {"json": value}
+    if isinstance(value, (np.ndarray, np.generic)):
+        a = np.asarray(value)
+        if a.dtype.kind not in "biuf":
+            raise TypeError(f"{where} must hold numeric or bool arrays, got dtype {a.dtype}")
+        name = f"a{len(arrays)}"
+        arrays[name] = np.ascontiguousarray(a)
+        return {"scalar" if isinstance(value, np.generic) else "array": name}
+    if isinstance(value, (list, tuple)):
+        items = [_encode_plain(v, arrays, f"{where}[{i}]") for i, v in enumerate(value)]
+        return {"tuple" if isinstance(value, tuple) else "list": items}
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{where} must have str keys, got {k!r}")
+            out[k] = _encode_plain(v, arrays, f"{where}[{k!r}]")
+        return {"dict": out}
+    raise TypeError(
+        f"{where} must be plain data (NumPy arrays and scalars, numbers, str, bool, None, and "
+        f"lists, tuples and str-keyed dicts of them), got {type(value).__name__}; give the "
+        "TrackerSpec a ModelCodec to store other models"
+    )
+
+
+def _decode_plain(node: Any, arrays: Mapping[str, np.ndarray]) -> Any:
+    if not isinstance(node, dict) or len(node) != 1:
+        raise ValueError(f"plain-data node must be a one-entry object, got {node!r:.80}")
+    (tag, v), = node.items()
+    if tag == "json":
+        if v is not None and not isinstance(v, (bool, int, float, str)):
+            raise ValueError(f"plain-data value must be a JSON scalar, got {v!r:.80}")
+        return v
+    if tag in ("array", "scalar"):
+        if not isinstance(v, str) or v not in arrays:
+            raise ValueError(f"plain-data array {v!r:.80} is missing")
+        a = np.array(arrays[v])
+        return a[()] if tag == "scalar" else a
+    if tag in ("list", "tuple"):
+        if not isinstance(v, list):
+            raise ValueError(f"plain-data {tag} must be a JSON list")
+        items = [_decode_plain(x, arrays) for x in v]
+        return tuple(items) if tag == "tuple" else items
+    if tag == "dict":
+        if not isinstance(v, dict):
+            raise ValueError("plain-data dict must be a JSON object")
+        return {k: _decode_plain(x, arrays) for k, x in v.items()}
+    raise ValueError(f"plain-data node has an unknown tag {tag!r:.40}")
+
+
+def _plain_encode(model: Any) -> tuple[dict[str, np.ndarray], dict]:
+    arrays: dict[str, np.ndarray] = {}
+    tree = _encode_plain(model, arrays, "Trained.model")
+    return arrays, {"tree": tree}
+
+
+def _plain_decode(arrays: Mapping[str, np.ndarray], meta: dict) -> Any:
+    if not isinstance(meta, dict) or set(meta) != {"tree"}:
+        raise ValueError("plain-data meta must be {'tree': ...}")
+    return _decode_plain(meta["tree"], arrays)
+
+
+#: The codec of a :class:`TrackerSpec <mentaltrack.tasks.TrackerSpec>` that gives
+#: none: the model is plain data (NumPy arrays and scalars, numbers, str, bool,
+#: None, and lists, tuples and str-keyed dicts of them), stored exactly, types
+#: included.
+PLAIN_DATA = ModelCodec("plain-data", _plain_encode, _plain_decode)
+
+
+# -------------------------------------------------------------- file writes
 def atomic_write(path: str | os.PathLike, data: str | bytes) -> None:
     """Write a file atomically: a temporary file in the same folder, then ``os.replace``.
 
@@ -183,6 +493,20 @@ def atomic_write(path: str | os.PathLike, data: str | bytes) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def _fsync_dir(path: Path) -> None:
+    """Make the renames inside a folder durable (where the OS allows it)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def check_output_dir(out: str | os.PathLike, *, create: bool = True) -> Path:
@@ -246,65 +570,425 @@ def check_output_dir(out: str | os.PathLike, *, create: bool = True) -> Path:
     return path
 
 
-def _model_name(tracker: str, trained_stage: int, run: int) -> str:
-    return f"{tracker}-model-stage{trained_stage}-run{run}.pkl"
+# -------------------------------------------------------------------- lock
+class _FolderLock:
+    """An exclusive advisory lock on ``DIR/.mentaltrack.lock``, re-entrant within a process."""
+
+    _held: dict[str, list] = {}  # real path -> [fd, count, pid]
+    _guard = threading.Lock()
+
+    @classmethod
+    def acquire(cls, root: Path, timeout: float | None) -> tuple[str, bool]:
+        """Take the lock of ``root``: ``(key, first)``, ``first`` when not already held here."""
+        import time
+
+        key = os.path.realpath(root)
+        with cls._guard:
+            entry = cls._held.get(key)
+            if entry is not None and entry[2] == os.getpid():
+                entry[1] += 1
+                return key, False
+        path = Path(key) / _LOCK_NAME
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+        except OSError as exc:
+            raise ValueError(f"out must be a writable folder: cannot open its lock {str(path)!r}"
+                             f" ({exc.strerror or exc})") from None
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if _try_lock(fd):
+                break
+            if deadline is not None and time.monotonic() >= deadline:
+                try:
+                    holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+                except OSError:
+                    holder = ""
+                os.close(fd)
+                who = f"process {holder}" if holder.isdigit() else "another process"
+                raise FolderInUseError(
+                    f"{str(root)!r} is in use by {who} (mentaltrack); wait for it to finish or "
+                    "give another output folder"
+                )
+            time.sleep(0.05)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        with cls._guard:
+            cls._held[key] = [fd, 1, os.getpid()]
+        return key, True
+
+    @classmethod
+    def release(cls, key: str) -> None:
+        """Release one acquisition of the lock ``key``."""
+        with cls._guard:
+            entry = cls._held.get(key)
+            if entry is None or entry[2] != os.getpid():
+                return
+            entry[1] -= 1
+            if entry[1] > 0:
+                return
+            del cls._held[key]
+        fd = entry[0]
+        try:
+            os.ftruncate(fd, 0)
+        except OSError:
+            pass
+        _unlock(fd)
+        os.close(fd)
 
 
-@dataclass(frozen=True)
+try:  # POSIX
+    import fcntl
+
+    def _try_lock(fd: int) -> bool:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
+
+    def _unlock(fd: int) -> None:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+
+except ImportError:  # pragma: no cover - Windows
+    import msvcrt
+
+    def _try_lock(fd: int) -> bool:
+        try:
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+        except OSError:
+            return False
+        return True
+
+    def _unlock(fd: int) -> None:
+        msvcrt.locking(fd, msvcrt.LK_UNLCK, 1)
+
+
+# -------------------------------------------------------------------- store
 class Store:
-    """The part of an output folder that belongs to one configuration.
+    """An output folder, locked for this process: its records, models and outputs.
+
+    Make one with :meth:`open` (a context manager; :meth:`close` releases the
+    lock). Records and models are read and written per configuration; the
+    outputs of a command are published with :meth:`commit`.
 
     Parameters
     ----------
     root : pathlib.Path
-        The output folder (it exists).
-    config : ExperimentConfig
-        The configuration whose records and models are read and written.
+        The folder.
+    lock_key : str
+        The lock held (from :meth:`open`).
 
     Notes
     -----
-    Records live in ``root/runs/<config.key()>/``, trained models in
-    ``root/models/<config.training_key()>/`` (variants that differ only in the
-    test share their training). Use :meth:`open` to make one.
+    Records of a configuration live in ``root/runs/<config.key()>/``, its
+    trained models in ``root/models/<config.training_key()>/`` (variants that
+    differ only in the test share their training). See the module docstring
+    for the formats, the checks on reading and the commit of outputs.
     """
 
-    root: Path
-    config: ExperimentConfig
+    def __init__(self, root: Path, lock_key: str) -> None:
+        self._root = Path(root)
+        self._lock_key = lock_key
+        self._finalizer = weakref.finalize(self, _FolderLock.release, lock_key)
+        self._configs: set[str] = set()  # configuration keys whose config.json is checked
 
     @classmethod
-    def open(cls, out: str | os.PathLike, config: ExperimentConfig) -> Store:
-        """The store of ``config`` in the folder ``out`` (created if missing).
+    def open(cls, out: str | os.PathLike, *, timeout: float | None = 0.0) -> Store:
+        """Lock the folder ``out`` (created if missing) and finish or discard an interrupted commit.
 
         Parameters
         ----------
         out : str or path-like
             Output folder.
+        timeout : float or None
+            Seconds to wait for another process's lock: 0 (default) fails at
+            once, None waits for ever. The same process may open a folder it
+            holds again (the lock counts; only the first open recovers).
+
+        Returns
+        -------
+        Store
+
+        Raises
+        ------
+        FolderInUseError
+            When another process holds the folder's lock after ``timeout``.
+        ValueError
+            When ``out`` is not a writable folder.
+        """
+        if timeout is not None:
+            from mentaltrack.dynamics._validation import check_nonnegative
+
+            timeout = check_nonnegative("timeout", timeout)
+        root = check_output_dir(out)
+        key, first = _FolderLock.acquire(root, timeout)
+        store = cls(root, key)
+        if first:  # a nested open (same process) must not touch a commit in progress
+            try:
+                store._recover()
+            except BaseException:
+                store.close()
+                raise
+        return store
+
+    def close(self) -> None:
+        """Release the folder's lock (once per :meth:`open`)."""
+        self._finalizer()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def root(self) -> Path:
+        """The output folder."""
+        return self._root
+
+    def _check_open(self) -> None:
+        if not self._finalizer.alive:
+            raise ValueError(f"the store of {str(self._root)!r} is closed")
+
+    # ------------------------------------------------------------ recovery
+    def _recover(self) -> None:
+        """Finish a commit past its commit point, discard staging and temporaries."""
+        for journal in sorted(self._root.glob(".commit-*")):
+            if journal.is_dir():
+                _finish_commit(self._root, journal, journal.name[len(".commit-"):])
+        for staging in self._root.glob(".staging-*"):
+            shutil.rmtree(staging, ignore_errors=True)
+        for folder in (*self._root.glob("runs/*"), *self._root.glob("models/*")):
+            if folder.is_dir():
+                for tmp in folder.iterdir():
+                    if _TEMPORARY.match(tmp.name) and tmp.is_file():
+                        tmp.unlink(missing_ok=True)
+
+    # ---------------------------------------------------------- places
+    def runs_dir(self, config: ExperimentConfig) -> Path:
+        """Folder of a configuration's run records.
+
+        Parameters
+        ----------
         config : ExperimentConfig
             The configuration.
 
         Returns
         -------
-        Store
+        pathlib.Path
+            ``root/runs/<config.key()>``.
         """
-        if not isinstance(config, ExperimentConfig):
-            raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
-        return cls(check_output_dir(out), config)
+        return self._root / "runs" / _check_config(config).key()
 
-    @property
-    def runs_dir(self) -> Path:
-        """Folder of this configuration's run records."""
-        return self.root / "runs" / self.config.key()
-
-    @property
-    def models_dir(self) -> Path:
-        """Folder of this configuration's trained models."""
-        return self.root / "models" / self.config.training_key()
-
-    def load_records(self, wanted: Iterable[tuple[str, int, int]]) -> dict:
-        """The finished records among ``wanted`` (damaged ones are left out, to be recomputed).
+    def models_dir(self, config: ExperimentConfig) -> Path:
+        """Folder of a configuration's trained models.
 
         Parameters
         ----------
+        config : ExperimentConfig
+            The configuration.
+
+        Returns
+        -------
+        pathlib.Path
+            ``root/models/<config.training_key()>``.
+        """
+        return self._root / "models" / _check_config(config).training_key()
+
+    def _folder(self, path: Path) -> Path:
+        """Create ``path`` (and parents under root), moving aside what is not a folder."""
+        rel = path.relative_to(self._root)
+        p = self._root
+        for part in rel.parts:
+            p = p / part
+            if p.exists() and not p.is_dir():
+                self._damaged(p, "is not a folder")
+            p.mkdir(exist_ok=True)
+        return path
+
+    # ------------------------------------------------------- generic data
+    def _damaged(self, path: Path, reason: str) -> None:
+        moved = ""
+        if path.is_symlink() or path.exists() and not path.is_file():
+            moved = f" (moved aside to {_move_aside(path).name})"
+        warnings.warn(DamagedFileWarning(f"{path}: {reason}; it is recomputed{moved}"),
+                      stacklevel=3)
+
+    def _read_bytes(self, path: Path, limit: int | None) -> bytes | None:
+        """The bytes of a file, None when missing; damaged when not a regular file."""
+        if not path.exists() and not path.is_symlink():
+            return None
+        if not path.is_file():
+            self._damaged(path, "is not a regular file")
+            return None
+        try:
+            if limit is not None and path.stat().st_size > limit:
+                self._damaged(path, f"is larger than {limit} bytes")
+                return None
+            return path.read_bytes()
+        except OSError as exc:
+            self._damaged(path, f"cannot be read ({exc.strerror or exc})")
+            return None
+
+    def write_json(self, path: str | os.PathLike, kind: str, binding: Mapping[str, Any],
+                   content: Any, *, version: int = 1) -> None:
+        """Write JSON data with its binding and digest, atomically.
+
+        Parameters
+        ----------
+        path : str or path-like
+            Where, relative to the folder (its folders are created).
+        kind : str
+            Format name, checked on reading.
+        binding : dict
+            JSON-ready facts the content belongs to (e.g. configuration key,
+            tracker, stage, run), checked on reading.
+        content : object
+            JSON-ready content.
+        version : int
+            Format version, checked on reading.
+        """
+        from mentaltrack.learners.io import archive_digest
+
+        self._check_open()
+        dest = self._root / path
+        self._folder(dest.parent)
+        doc = {"format": kind, "format_version": version, "binding": dict(binding),
+               "content": content}
+        doc["sha256"] = archive_digest(doc, {})
+        atomic_write(dest, json.dumps(doc, sort_keys=True) + "\n")
+
+    def read_json(self, path: str | os.PathLike, kind: str, binding: Mapping[str, Any], *,
+                  version: int = 1) -> Any:
+        """Read what :meth:`write_json` wrote, or None when it is missing or damaged.
+
+        Parameters
+        ----------
+        path : str or path-like
+            Where, relative to the folder.
+        kind : str
+            The format name it must have.
+        binding : dict
+            The binding it must have.
+        version : int
+            The format version it must have.
+
+        Returns
+        -------
+        object or None
+            The content; None when the file is missing, or damaged (then a
+            :class:`DamagedFileWarning` names it).
+        """
+        from mentaltrack.learners.io import archive_digest
+
+        self._check_open()
+        p = self._root / path
+        raw = self._read_bytes(p, _MAX_JSON_BYTES)
+        if raw is None:
+            return None
+        try:
+            doc = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            self._damaged(p, "is not UTF-8 text")
+            return None
+        except ValueError as exc:
+            self._damaged(p, f"is not JSON ({exc})")
+            return None
+        if not isinstance(doc, dict):
+            self._damaged(p, f"is a JSON {type(doc).__name__}, not a {kind} object")
+            return None
+        if doc.get("format") != kind or doc.get("format_version") != version:
+            self._damaged(p, f"is not a {kind} file of version {version} (format "
+                          f"{doc.get('format')!r:.60}, version {doc.get('format_version')!r:.20})")
+            return None
+        if set(doc) != {"format", "format_version", "binding", "content", "sha256"}:
+            self._damaged(p, f"has unexpected fields {sorted(doc)}")
+            return None
+        if doc["sha256"] != archive_digest(doc, {}):
+            self._damaged(p, "does not match its checksum (edited or damaged)")
+            return None
+        if doc["binding"] != _jsonish(binding):
+            self._damaged(p, f"belongs to {doc['binding']!r:.200}, not {dict(binding)!r:.200}")
+            return None
+        return doc["content"]
+
+    def write_arrays(self, path: str | os.PathLike, kind: str, binding: Mapping[str, Any],
+                     arrays: Mapping[str, np.ndarray], meta: Any, *, version: int = 1) -> None:
+        """Write arrays plus JSON with their binding, as one checksummed archive, atomically.
+
+        Parameters
+        ----------
+        path : str or path-like
+            Where, relative to the folder (its folders are created).
+        kind : str
+            Format name, checked on reading.
+        binding : dict
+            JSON-ready facts the content belongs to, checked on reading.
+        arrays : dict of str to numpy.ndarray
+            Numeric or bool arrays.
+        meta : object
+            JSON-ready description.
+        version : int
+            Format version, checked on reading.
+        """
+        from mentaltrack import __version__
+        from mentaltrack.learners.io import encode_archive
+
+        self._check_open()
+        dest = self._root / path
+        self._folder(dest.parent)
+        header = {"format": kind, "format_version": version, "library_version": __version__,
+                  "binding": dict(binding), "meta": meta}
+        atomic_write(dest, encode_archive(header, arrays))
+
+    def read_arrays(self, path: str | os.PathLike, kind: str, binding: Mapping[str, Any], *,
+                    version: int = 1) -> tuple[dict[str, np.ndarray], Any] | None:
+        """Read what :meth:`write_arrays` wrote, or None when it is missing or damaged.
+
+        Parameters
+        ----------
+        path : str or path-like
+            Where, relative to the folder.
+        kind : str
+            The format name it must have.
+        binding : dict
+            The binding it must have.
+        version : int
+            The format version it must have.
+
+        Returns
+        -------
+        (dict of str to numpy.ndarray, object) or None
+            The arrays and the JSON description; None when the file is
+            missing or damaged (then a :class:`DamagedFileWarning` names it).
+        """
+        from mentaltrack.learners.io import decode_archive
+
+        self._check_open()
+        p = self._root / path
+        raw = self._read_bytes(p, None)
+        if raw is None:
+            return None
+        try:
+            header, arrays = decode_archive(raw, str(p), format=kind, versions=(version,))
+        except ValueError as exc:
+            self._damaged(p, str(exc).removeprefix(f"{p} "))
+            return None
+        if header.get("binding") != _jsonish(binding):
+            self._damaged(p, f"belongs to {header.get('binding')!r:.200}, not "
+                          f"{dict(binding)!r:.200}")
+            return None
+        return arrays, header.get("meta")
+
+    # ----------------------------------------------------------- records
+    def load_records(self, config: ExperimentConfig, wanted: Iterable[tuple[str, int, int]]
+                     ) -> dict:
+        """The finished records among ``wanted``; damaged ones are left out, to be recomputed.
+
+        Parameters
+        ----------
+        config : ExperimentConfig
+            The configuration.
         wanted : iterable of (str, int, int)
             ``(tracker, stage, run)`` keys.
 
@@ -313,83 +997,359 @@ class Store:
         dict
             ``{(tracker, stage, run): RunRecord}`` for the records found intact.
         """
+        runs_dir = self.runs_dir(config)
+        if not runs_dir.is_dir():
+            return {}
+        key = config.key()
         found = {}
-        for key in wanted:
-            p = self.runs_dir / _record_name(*key)
-            try:
-                text = p.read_text(encoding="utf-8")
-            except FileNotFoundError:
+        for t, k, r in wanted:
+            path = runs_dir / _record_name(t, k, r)
+            content = self.read_json(path.relative_to(self._root), _RECORD_KIND,
+                                     _binding(key, t, k, r), version=RECORD_FORMAT)
+            if content is None:
                 continue
             try:
-                rec = RunRecord.from_json(text)
-            except (ValueError, KeyError, TypeError):
-                continue  # a damaged record is recomputed
-            if (rec.tracker, rec.stage, rec.run) == key:
-                found[key] = rec
+                rec = RunRecord.from_dict(content, n_locations=config.scene.n_locations)
+            except ValueError as exc:
+                self._damaged(path, f"is not a valid record ({exc})")
+                continue
+            if (rec.tracker, rec.stage, rec.run) != (t, k, r):
+                self._damaged(path, f"holds the record of {(rec.tracker, rec.stage, rec.run)}")
+                continue
+            found[(t, k, r)] = rec
         return found
 
-    def open_runs(self) -> None:
-        """Create the records' folder and write its ``config.json`` once."""
-        self.runs_dir.mkdir(parents=True, exist_ok=True)
-        cfg_path = self.runs_dir / "config.json"
-        if not cfg_path.exists():
-            atomic_write(cfg_path,
-                         json.dumps(self.config.to_dict(), indent=1, sort_keys=True) + "\n")
-
-    def save_record(self, record: RunRecord) -> None:
-        """Write one record atomically.
+    def save_record(self, config: ExperimentConfig, record: RunRecord) -> None:
+        """Write one record atomically (and the records folder's ``config.json`` once).
 
         Parameters
         ----------
+        config : ExperimentConfig
+            The configuration it belongs to.
         record : RunRecord
             A finished test trip.
         """
-        atomic_write(self.runs_dir / record.filename, record.to_json())
+        if not isinstance(record, RunRecord):
+            raise TypeError(f"record must be a RunRecord, got {type(record).__name__}")
+        runs_dir = self._folder(self.runs_dir(config))
+        if config.key() not in self._configs:
+            cfg_path = runs_dir / "config.json"
+            text = json.dumps(config.to_dict(), indent=1, sort_keys=True) + "\n"
+            if cfg_path.is_symlink() or cfg_path.exists() and not cfg_path.is_file():
+                self._damaged(cfg_path, "is not a regular file")
+            if not cfg_path.is_file() or cfg_path.read_bytes() != text.encode():
+                atomic_write(cfg_path, text)
+            self._configs.add(config.key())
+        self.write_json((runs_dir / record.filename).relative_to(self._root), _RECORD_KIND,
+                        _binding(config.key(), record.tracker, record.stage, record.run),
+                        record.to_dict(), version=RECORD_FORMAT)
 
-    def load_models(self, tracker: str, keys: Iterable[tuple[int, int]]) -> dict:
-        """The trained models among ``keys`` (damaged ones are left out, to be trained again).
+    # ------------------------------------------------------------ models
+    def load_models(self, config: ExperimentConfig, tracker: str,
+                    keys: Iterable[tuple[int, int]], codec: ModelCodec = PLAIN_DATA) -> dict:
+        """The trained models among ``keys``; damaged ones are left out, to be trained again.
 
         Parameters
         ----------
+        config : ExperimentConfig
+            The configuration.
         tracker : str
             Tracker name.
         keys : iterable of (int, int)
             ``(stage trained, run)``, stage 0 for the all-at-once training.
+        codec : ModelCodec
+            How the tracker's models are rebuilt.
 
         Returns
         -------
         dict
-            ``{(stage, run): Trained}`` for the models found.
+            ``{(stage, run): Trained}`` for the models found intact, rebuilt
+            by ``codec``.
         """
-        import pickle
-
+        if not isinstance(codec, ModelCodec):
+            raise TypeError(f"codec must be a ModelCodec, got {type(codec).__name__}")
+        models_dir = self.models_dir(config)
+        if not models_dir.is_dir():
+            return {}
+        key = config.training_key()
         found = {}
         for s, r in keys:
+            path = models_dir / _model_name(tracker, s, r)
+            got = self.read_arrays(path.relative_to(self._root), _MODEL_KIND,
+                                   _binding(key, tracker, s, r), version=_MODEL_VERSION)
+            if got is None:
+                continue
+            arrays, meta = got
+            if not (isinstance(meta, dict) and set(meta) == {"codec", "model", "info"}
+                    and isinstance(meta["info"], dict)):
+                self._damaged(path, "has a malformed description")
+                continue
+            if meta["codec"] != codec.name:
+                self._damaged(path, f"was written by the codec {meta['codec']!r:.60}, not "
+                              f"{codec.name!r}")
+                continue
             try:
-                obj = pickle.loads((self.models_dir / _model_name(tracker, s, r)).read_bytes())
-            except FileNotFoundError:
+                model = codec.decode(arrays, meta["model"])
+            except (ValueError, TypeError, KeyError, IndexError) as exc:
+                self._damaged(path, f"cannot be rebuilt by the {codec.name!r} codec ({exc})")
                 continue
-            except Exception:  # a damaged cache entry is trained again
-                continue
-            if isinstance(obj, Trained):
-                found[(s, r)] = obj
+            found[(s, r)] = Trained(model, meta["info"])
         return found
 
-    def save_models(self, tracker: str, trained: Mapping[tuple[int, int], Trained]) -> None:
-        """Write trained models atomically.
+    def save_models(self, config: ExperimentConfig, tracker: str,
+                    trained: Mapping[tuple[int, int], Trained | tuple[dict, dict, dict]],
+                    codec: ModelCodec = PLAIN_DATA) -> None:
+        """Write trained models atomically, one file each.
 
         Parameters
         ----------
+        config : ExperimentConfig
+            The configuration.
         tracker : str
             Tracker name.
         trained : dict
-            ``{(stage trained, run): Trained}``.
+            ``{(stage trained, run): Trained}``, or ``{(stage, run): (arrays,
+            meta, info)}`` already encoded by ``codec``.
+        codec : ModelCodec
+            How the tracker's models are encoded.
         """
-        import pickle
-
+        if not isinstance(codec, ModelCodec):
+            raise TypeError(f"codec must be a ModelCodec, got {type(codec).__name__}")
         if not trained:
             return
-        self.models_dir.mkdir(parents=True, exist_ok=True)
+        key = config.training_key()
+        models_dir = self._folder(self.models_dir(config))
         for (s, r), t in trained.items():
-            atomic_write(self.models_dir / _model_name(tracker, s, r),
-                         pickle.dumps(t, protocol=pickle.HIGHEST_PROTOCOL))
+            if isinstance(t, Trained):
+                _, arrays, meta = codec.round_trip(t.model)
+                info = t.info
+            else:
+                arrays, meta, info = t
+            self.write_arrays((models_dir / _model_name(tracker, s, r)).relative_to(self._root),
+                              _MODEL_KIND, _binding(key, tracker, s, r), arrays,
+                              {"codec": codec.name, "model": meta, "info": info},
+                              version=_MODEL_VERSION)
+
+    # ----------------------------------------------------------- outputs
+    def commit(self, command: str) -> Commit:
+        """Start publishing a command's outputs as one commit.
+
+        Parameters
+        ----------
+        command : str
+            The command's name (letters, digits, ``-`` and ``_``): it names
+            the manifest ``<command>.manifest.json``.
+
+        Returns
+        -------
+        Commit
+            A context manager: write the outputs into it; they are published
+            together when the ``with`` block ends without an exception, and
+            thrown away otherwise.
+        """
+        self._check_open()
+        return Commit(self, command)
+
+    def manifest(self, command: str) -> dict | None:
+        """The manifest of a command's last commit, or None if there is none (or it is damaged).
+
+        Parameters
+        ----------
+        command : str
+            The command's name.
+
+        Returns
+        -------
+        dict or None
+            ``{"files": {name: {"sha256": ..., "bytes": ...}}, ...}``.
+        """
+        _check_command(command)
+        return self.read_json(f"{command}.manifest.json", _MANIFEST_KIND,
+                              {"command": command}, version=_MANIFEST_VERSION)
+
+    def verify_outputs(self, command: str) -> tuple[str, ...]:
+        """The outputs of a command that do not match its manifest.
+
+        Parameters
+        ----------
+        command : str
+            The command's name.
+
+        Returns
+        -------
+        tuple of str
+            Names of the files missing or changed since the commit (empty:
+            every output is the commit's).
+
+        Raises
+        ------
+        FileNotFoundError
+            When the command has no (intact) manifest in this folder.
+        """
+        import hashlib
+
+        man = self.manifest(command)
+        if man is None:
+            raise FileNotFoundError(f"{str(self._root)!r} holds no intact manifest of "
+                                    f"{command!r}")
+        bad = []
+        for name, facts in sorted(man["files"].items()):
+            p = self._root / name
+            try:
+                data = p.read_bytes()
+            except OSError:
+                bad.append(name)
+                continue
+            if hashlib.sha256(data).hexdigest() != facts.get("sha256"):
+                bad.append(name)
+        return tuple(bad)
+
+
+def _check_command(command: Any) -> str:
+    if not isinstance(command, str) or not command or not command.replace("-", "").replace(
+            "_", "").isalnum():
+        raise ValueError(f"command must be a name of letters, digits, '-' and '_', got "
+                         f"{command!r}")
+    return command
+
+
+def _check_config(config: Any) -> ExperimentConfig:
+    if not isinstance(config, ExperimentConfig):
+        raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
+    return config
+
+
+def _binding(key: str, tracker: str, stage_: int, run: int) -> dict:
+    return {"key": key, "tracker": tracker, "stage": int(stage_), "run": int(run)}
+
+
+def _jsonish(value: Mapping[str, Any]) -> Any:
+    return json.loads(json.dumps(dict(value)))
+
+
+class Commit:
+    """The outputs of one command, published together (see :meth:`Store.commit`).
+
+    Parameters
+    ----------
+    store : Store
+        The open store.
+    command : str
+        The command's name.
+
+    Notes
+    -----
+    :attr:`folder` is a staging folder inside the output folder: write each
+    output there (:meth:`write`, or any writer given the folder). At the end
+    of the ``with`` block the manifest is written into it, the staging folder
+    is renamed to ``.commit-<command>`` (the commit point), and its files are
+    moved into the output folder: the old manifest removed first, the new one
+    moved last.
+    """
+
+    def __init__(self, store: Store, command: str) -> None:
+        self._store = store
+        self._command = _check_command(command)
+        self._folder = Path(tempfile.mkdtemp(prefix=f".staging-{command}-", dir=store.root))
+        self._done = False
+
+    @property
+    def folder(self) -> Path:
+        """The staging folder to write the outputs into."""
+        return self._folder
+
+    def write(self, name: str, data: str | bytes) -> Path:
+        """Write one output into the staging folder.
+
+        Parameters
+        ----------
+        name : str
+            File name (no folder).
+        data : str or bytes
+            Content (``str`` as UTF-8).
+
+        Returns
+        -------
+        pathlib.Path
+            Where it was staged.
+        """
+        if not isinstance(name, str) or not name or Path(name).name != name or \
+                name.startswith("."):
+            raise ValueError(f"name must be a plain file name, got {name!r}")
+        path = self._folder / name
+        atomic_write(path, data)
+        return path
+
+    def __enter__(self) -> Commit:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if self._done:
+            return
+        self._done = True
+        if exc_type is not None:
+            shutil.rmtree(self._folder, ignore_errors=True)
+            return
+        self.publish()
+
+    def publish(self) -> None:
+        """Publish the staged outputs (called at the end of the ``with`` block)."""
+        import hashlib
+
+        from mentaltrack import __version__
+        from mentaltrack.learners.io import archive_digest
+
+        self._done = True
+        root = self._store.root
+        manifest = f"{self._command}.manifest.json"
+        files = {}
+        for p in sorted(self._folder.iterdir()):
+            if p.name.startswith("."):
+                continue  # a writer's temporary
+            if not p.is_file() or p.name == manifest:
+                raise ValueError(f"a commit holds plain files other than {manifest}, got "
+                                 f"{p.name!r}")
+            data = p.read_bytes()
+            files[p.name] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+        doc = {"format": _MANIFEST_KIND, "format_version": _MANIFEST_VERSION,
+               "binding": {"command": self._command},
+               "content": {"command": self._command, "library_version": __version__,
+                           "files": files}}
+        doc["sha256"] = archive_digest(doc, {})
+        atomic_write(self._folder / manifest, json.dumps(doc, sort_keys=True, indent=1) + "\n")
+        _fsync_dir(self._folder)
+        journal = root / f".commit-{self._command}"
+        if journal.exists():  # another commit of this command, interrupted: finish it first
+            _finish_commit(root, journal, self._command)
+        os.rename(self._folder, journal)  # the commit point
+        _fsync_dir(root)
+        _finish_commit(root, journal, self._command)
+
+
+def _move_aside(path: Path) -> Path:
+    """Rename ``path`` to ``<name>.damaged`` (or ``.damaged<n>``, the first free name)."""
+    aside = path.with_name(path.name + ".damaged")
+    n = 1
+    while aside.exists() or aside.is_symlink():
+        aside = path.with_name(f"{path.name}.damaged{n}")
+        n += 1
+    os.replace(path, aside)
+    return aside
+
+
+def _finish_commit(root: Path, journal: Path, command: str) -> None:
+    """Move a committed journal's files into place: old manifest out first, new one last."""
+    manifest = f"{command}.manifest.json"
+    if not (journal / manifest).is_file():  # not a complete commit: nothing to publish
+        shutil.rmtree(journal, ignore_errors=True)
+        return
+    (root / manifest).unlink(missing_ok=True)
+    for p in sorted(journal.iterdir()):
+        if p.name != manifest and p.is_file() and not p.name.startswith("."):
+            target = root / p.name
+            if target.is_dir() and not target.is_symlink():
+                _move_aside(target)
+            os.replace(p, target)
+    os.replace(journal / manifest, root / manifest)
+    _fsync_dir(root)
+    shutil.rmtree(journal, ignore_errors=True)

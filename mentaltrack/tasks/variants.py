@@ -37,11 +37,11 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.tasks.config import ExperimentConfig
-from mentaltrack.tasks.experiment import run_experiment
+from mentaltrack.tasks.experiment import _check_arguments, check_resources, run_experiment
 from mentaltrack.tasks.registry import TrackerSpec, tracker_specs
 from mentaltrack.tasks.results import ExperimentResult
-from mentaltrack.tasks.store import atomic_write, check_output_dir
 from mentaltrack.tasks.scoring import Rate
+from mentaltrack.tasks.store import Store
 
 __all__ = [
     "FAMILIES",
@@ -302,7 +302,7 @@ def _rows(variant: Variant, result: ExperimentResult) -> list[VariantRow]:
 
 def run_variants(
     base: ExperimentConfig,
-    out: str | os.PathLike | None = None,
+    out: str | os.PathLike | Store | None = None,
     *,
     variants: tuple[Variant, ...] | None = None,
     specs: Mapping[str, TrackerSpec] | None = None,
@@ -316,8 +316,9 @@ def run_variants(
     ----------
     base : ExperimentConfig
         The configuration to vary.
-    out : str or path-like, optional
-        Output folder for the run records (resumable); nothing written without.
+    out : str, path-like or Store, optional
+        Output folder for the run records (resumable), or its open store;
+        nothing written without. It is locked for the call.
     variants : tuple of Variant, optional
         The sweep (default :func:`variant_grid`).
     specs : dict of str to TrackerSpec, optional
@@ -340,17 +341,23 @@ def run_variants(
     if not grid or not all(isinstance(v, Variant) for v in grid):
         raise TypeError(f"variants must be a non-empty tuple of Variant, got {variants!r:.200}")
     configs = [v.config(base) for v in grid]  # validates every variant before any work
-    if out is not None:
-        check_output_dir(out)
+    for cfg in configs:
+        _check_arguments(cfg, out, specs, n_jobs, backend, progress)
+    check_resources(configs, out.root if isinstance(out, Store) else out, specs)  # all together
     results, rows = [], []
+    from contextlib import nullcontext
+
     from tqdm import tqdm
 
     pairs = list(zip(grid, configs, strict=True))
-    for v, cfg in tqdm(pairs, desc="mentaltrack variants", unit="variant", disable=not progress):
-        res = run_experiment(cfg, out, specs=specs, n_jobs=n_jobs, backend=backend,
-                             progress=progress)
-        results.append(res)
-        rows += _rows(v, res)
+    with nullcontext() if out is None else Store.open(
+            out.root if isinstance(out, Store) else out) as store:
+        for v, cfg in tqdm(pairs, desc="mentaltrack variants", unit="variant",
+                           disable=not progress):
+            res = run_experiment(cfg, store, specs=specs, n_jobs=n_jobs, backend=backend,
+                                 progress=progress)
+            results.append(res)
+            rows += _rows(v, res)
     return VariantsResult(base, grid, tuple(rows), tuple(results), time.perf_counter() - t0)
 
 
@@ -441,27 +448,30 @@ def figure_variants(result: VariantsResult) -> Any:
     return fig
 
 
-def write_variants(result: VariantsResult, out: str | os.PathLike) -> dict:
-    """Write ``variants.json`` and ``variants.png`` atomically.
+def write_variants(result: VariantsResult, out: str | os.PathLike | Store) -> dict:
+    """Write ``variants.json`` and ``variants.png`` as one commit.
 
     Parameters
     ----------
     result : VariantsResult
         What :func:`run_variants` returned.
-    out : str or path-like
-        Output folder (created if missing).
+    out : str, path-like or Store
+        Output folder (created if missing), or its open store.
 
     Returns
     -------
     dict
-        The content of ``variants.json``.
+        The content of ``variants.json``. Both files are published together
+        with their manifest ``variants.manifest.json``, written last
+        (:meth:`Store.commit <mentaltrack.tasks.store.Store.commit>`).
     """
     if not isinstance(result, VariantsResult):
         raise TypeError(f"result must be a VariantsResult, got {type(result).__name__}")
-    folder = check_output_dir(out)
     from mentaltrack.tasks.figures import save_figure
 
-    save_figure(figure_variants(result), folder / "variants.png")
     data = result.to_dict()
-    atomic_write(folder / "variants.json", json.dumps(data, indent=1, sort_keys=True) + "\n")
+    with Store.open(out.root if isinstance(out, Store) else out) as store:
+        with store.commit("variants") as commit:
+            save_figure(figure_variants(result), commit.folder / "variants.png")
+            commit.write("variants.json", json.dumps(data, indent=1, sort_keys=True) + "\n")
     return data
