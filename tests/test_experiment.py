@@ -23,6 +23,7 @@ from mentaltrack.dynamics import Abilities, RobotParams, point_in_next_frame, st
 from mentaltrack.tasks import ThreeCupsScene
 from mentaltrack.tasks.config import (
     CURRICULA,
+    RECORD_FORMAT,
     TRACKER_NAMES,
     ExperimentConfig,
     run_seed,
@@ -457,7 +458,7 @@ def test_record_json_round_trip_is_exact():
         assert np.array_equal(a, b)
     assert back.to_json() == rec.to_json() and back.filename == "dr-stage3-run1.json"
     with pytest.raises(ValueError, match="format"):
-        RunRecord.from_json(rec.to_json().replace('"format": 1', '"format": 99'))
+        RunRecord.from_json(rec.to_json().replace(f'"format": {RECORD_FORMAT}', '"format": 99'))
 
 
 # ------------------------------------------------------------------ config

@@ -378,3 +378,96 @@ def test_odometry_rejects_bad_arguments():
         odo.move([0.1, 0.0, 0.0], True, np.random.default_rng(0))
     with pytest.raises(ValueError, match="command"):
         odo.move([0.1, np.nan], True, np.random.default_rng(0))
+
+
+# -------------------------------------- association: an assignment solver, any m
+def _associate_by_enumeration(det, pred, gate, range_gate=None):
+    """The first version's association: every permutation scored (the oracle, m <= 6).
+
+    Returns the output and whether the least cost was reached by one output only.
+    """
+    import itertools
+
+    from mentaltrack.dynamics import wrap_angle
+
+    pb = np.asarray(pred.bearing)
+    m = pb.shape[-1]
+    perms = np.array(list(itertools.permutations(range(m))))
+    err2 = wrap_angle(det.bearing[perms] - pb[None, :]) ** 2
+    if range_gate is not None:
+        pr = np.asarray(pred.range)[None, :]
+        far = (pr > 0) & (np.abs(det.range[perms] - pr) > range_gate)
+        err2 = np.where(far, np.inf, err2)
+    cost = np.where(det.valid[perms], np.minimum(err2, gate * gate), gate * gate).sum(axis=-1)
+    outs = []
+    for p in np.flatnonzero(cost <= cost.min() + 1e-12):
+        c = perms[p]
+        b, r, e, ok = det.bearing[c], det.range[c], det.elevation[c], det.valid[c]
+        ok = ok & (wrap_angle(b - pb) ** 2 < gate * gate)
+        if range_gate is not None:
+            ok = ok & ~((pred.range > 0) & (np.abs(r - pred.range) > range_gate))
+        outs.append((np.where(ok, b, pb), np.where(ok, r, pred.range),
+                     np.where(ok, e, pred.elevation), ok))
+    unique = all(all(np.array_equal(a, b) for a, b in zip(o, outs[0], strict=True))
+                 for o in outs)
+    return outs[0], unique
+
+
+def _frame(rng, m, spread):
+    pb = rng.uniform(-spread, spread, m)
+    pr = rng.uniform(0.5, 3.0, m) * (rng.random(m) < 0.8)  # some ranges unknown (0)
+    valid = rng.random(m) < 0.8
+    db = np.where(valid, pb[rng.permutation(m)] + rng.normal(0, 0.1, m), 0.0)
+    dr = np.where(valid, rng.uniform(0.5, 3.0, m), 0.0)
+    order = np.argsort(np.where(valid, db, np.inf), kind="stable")
+    det = Detections(db[order], dr[order], 0.01 * db[order], valid[order])
+    pred = LabelledObservation(pb, pr, np.zeros(m), np.ones(m, dtype=bool))
+    return det, pred
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 4, 5, 6])
+def test_association_equals_scoring_every_assignment(m):
+    rng = np.random.default_rng(100 + m)
+    n_compared = 0
+    for i in range(60):
+        det, pred = _frame(rng, m, spread=0.3 if i % 2 else 1.0)
+        for gate, rg in ((math.radians(8.0), None), (0.2, 0.5), (0.05, None)):
+            want, unique = _associate_by_enumeration(det, pred, gate, rg)
+            if not unique:  # two assignments tie: either is optimal
+                continue
+            got = associate(det, pred, gate=gate, range_gate=rg)
+            n_compared += 1
+            for a, b in zip((got.bearing, got.range, got.elevation, got.visible), want,
+                            strict=True):
+                assert np.array_equal(a, b)
+    assert n_compared > 150
+
+
+@pytest.mark.parametrize("m", [10, 12, 40])
+def test_association_of_many_cups_recovers_a_known_permutation(m):
+    # the first version enumerated m! assignments: 7 s and 1.45 GB at m = 10, out of memory at 11
+    rng = np.random.default_rng(m)
+    pb = np.sort(rng.uniform(-1.0, 1.0, m))
+    pb += np.arange(m) * 0.05  # well separated: the true assignment is the only good one
+    perm = rng.permutation(m)
+    det = Detections(pb[perm] + rng.normal(0, 0.002, m), np.ones(m), np.zeros(m),
+                     np.ones(m, dtype=bool))
+    pred = LabelledObservation(pb, np.ones(m), np.zeros(m), np.ones(m, dtype=bool))
+    got = associate(det, pred, gate=0.02)
+    assert got.visible.all()
+    assert np.array_equal(got.bearing, det.bearing[np.argsort(perm)])
+
+
+def test_association_is_batched_over_leading_axes():
+    rng = np.random.default_rng(3)
+    frames = [_frame(rng, 3, 0.5) for _ in range(6)]
+    stack = lambda xs: np.stack(xs).reshape(2, 3, -1)  # noqa: E731
+    det = Detections(*(stack([getattr(d, k) for d, _ in frames])
+                       for k in ("bearing", "range", "elevation", "valid")))
+    pred = LabelledObservation(*(stack([getattr(p, k) for _, p in frames])
+                                 for k in ("bearing", "range", "elevation", "visible")))
+    got = associate(det, pred, range_gate=0.4)
+    for i, (d, p) in enumerate(frames):
+        one = associate(d, p, range_gate=0.4)
+        assert np.array_equal(got.bearing.reshape(6, 3)[i], one.bearing)
+        assert np.array_equal(got.visible.reshape(6, 3)[i], one.visible)

@@ -18,6 +18,7 @@ __all__ = [
     "check_finite_scalar",
     "check_interval",
     "check_array",
+    "check_batch",
     "check_int",
     "frozen_array",
 ]
@@ -105,9 +106,14 @@ def check_array(
         Whether NaN entries are accepted (inf never is).
     """
     try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as exc:  # ragged nested lists
         raise TypeError(f"{name} must be a real array, got {_short(value)}") from exc
+    if raw.dtype.kind not in "iuf":  # no bools, strings, complex numbers or objects
+        raise TypeError(
+            f"{name} must be a real array, got {_short(value)} (dtype {raw.dtype})"
+        )
+    arr = raw.astype(float, copy=False)
     if ndim is not None and arr.ndim != ndim:
         raise ValueError(f"{name} must have {ndim} dimension(s), got shape {arr.shape}")
     if last is not None:
@@ -122,6 +128,26 @@ def check_array(
             f"{name} must be finite, got {arr[idx]!r} at index {idx} (shape {arr.shape})"
         )
     return arr
+
+
+def check_batch(core: dict[str, int], **arrays: np.ndarray) -> tuple[int, ...]:
+    """Return the broadcast batch shape of ``arrays``, or raise naming them.
+
+    Parameters
+    ----------
+    core : dict of str to int
+        Number of trailing (core) axes of each array, by name (default 1).
+    **arrays : numpy.ndarray
+        The arrays, by parameter name.
+    """
+    shapes = {n: a.shape[: a.ndim - core.get(n, 1)] for n, a in arrays.items()}
+    try:
+        return tuple(np.broadcast_shapes(*shapes.values()))
+    except ValueError:
+        got = " and ".join(f"{n} {arrays[n].shape}" for n in shapes)
+        raise ValueError(
+            f"{' and '.join(shapes)} must have batch shapes that broadcast together, got {got}"
+        ) from None
 
 
 def frozen_array(value: Any, dtype: Any = float) -> np.ndarray:

@@ -30,6 +30,7 @@ import numpy as np
 
 from mentaltrack.dynamics._validation import (
     check_array,
+    check_batch,
     check_finite_scalar,
     check_positive,
 )
@@ -83,6 +84,12 @@ def wrap_angle(a: Any) -> Any:
 
 def _limits(name: str, value: Any) -> tuple[float, float]:
     try:
+        if isinstance(value, (str, bytes)) or any(
+            isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
+                                                                    np.floating))
+            for v in value
+        ):
+            raise TypeError
         lo, hi = (float(v) for v in value)
     except (TypeError, ValueError) as exc:
         raise TypeError(f"{name} must be a pair (low, high) of floats, got {value!r}") from exc
@@ -299,6 +306,7 @@ class RobotModel:
         if isinstance(ops, NumpyOps):
             x = check_array("x", x, last=(N_STATES,))
             u = check_array("u", u, last=(N_INPUTS,))
+            check_batch({}, x=x, u=u)
         xs, us = _split(x, N_STATES, "x"), _split(u, N_INPUTS, "u")
         return _join(self._next_components(ops, xs, us), x)
 
@@ -384,6 +392,7 @@ class RobotModel:
         """
         x = check_array("x", x, last=(N_STATES,))
         u = check_array("u", u, last=(N_INPUTS,))
+        check_batch({}, x=x, u=u)
         v, w, rt, rp, rl = self._clipped_inputs(NumpyOps, _split(u, N_INPUTS, "u"))
         th = x[..., THETA]
         out = [v * np.cos(th), v * np.sin(th), w, rt, rp, rl]
@@ -467,6 +476,7 @@ class RobotModel:
     def _jac_prep(self, x: Any, u: Any) -> tuple[np.ndarray, np.ndarray, tuple]:
         x = check_array("x", x, last=(N_STATES,))
         u = check_array("u", u, last=(N_INPUTS,))
+        check_batch({}, x=x, u=u)
         p = self.params
         lim = p.rate_limits
         uc = self._clipped_inputs(NumpyOps, _split(u, N_INPUTS, "u"))
@@ -501,12 +511,20 @@ class RobotModel:
         \\partial(\\theta, \\phi, \\psi) = 1`; :math:`\\partial r/\\partial p = -d/r`;
         :math:`\\partial e/\\partial p = -\\frac{h}{r^2 + h^2}\\,\\partial r/\\partial p`
         with :math:`h = h_l - h_c`, and :math:`\\partial e/\\partial\\tau = -1`.
+        At a landmark's own position (:math:`r = 0`) the bearing and range
+        have no derivative: such an ``x`` raises ``ValueError``.
         """
         x = check_array("x", x, last=(N_STATES,))
         m = self.n_landmarks
         d = self.landmarks - x[..., None, :2]  # (..., m, 2)
         dx, dy = d[..., 0], d[..., 1]
         r2 = dx * dx + dy * dy
+        if (r2 == 0).any():
+            at = tuple(int(i) for i in np.argwhere(r2 == 0)[0])
+            raise ValueError(
+                f"x must not put the robot at a landmark's position, where the bearing and "
+                f"range have no derivative: landmark {at[-1]} at batch index {at[:-1]}"
+            )
         r = np.sqrt(r2)
         hz = self.landmark_height - self.params.camera_height
         J = np.zeros(x.shape[:-1] + (3 * m, N_STATES))
@@ -602,6 +620,7 @@ class RobotModel:
         us = check_array("inputs", inputs, last=(N_INPUTS,))
         if us.ndim < 2:
             raise ValueError(f"inputs must have shape (N, ..., 5), got shape {us.shape}")
+        check_batch({"inputs": 2}, x0=x, inputs=us)
         states = [x]
         for u in us:
             x = self.f(x, u)

@@ -34,6 +34,7 @@ import json
 import os
 import tempfile
 import warnings
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -93,9 +94,9 @@ def archive_digest(header: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) 
     rest = {k: v for k, v in header.items() if k != "sha256"}
     h.update(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode("utf-8"))
     for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
+        a = np.asarray(arrays[name])
         h.update(f"\0{name}\0{a.dtype.str}\0{a.shape}\0".encode())
-        h.update(a.tobytes())
+        h.update(a.tobytes(order="C"))
     return h.hexdigest()
 
 
@@ -113,7 +114,9 @@ def encode_archive(header: Mapping[str, Any], arrays: Mapping[str, Any]) -> byte
     Returns
     -------
     bytes
-        The archive, to be written in one go (e.g. atomically).
+        The archive, to be written in one go (e.g. atomically): the ``.npz``
+        of ``numpy.savez``, with every member dated 1980-01-01 so that the
+        same content gives the same bytes.
 
     Raises
     ------
@@ -132,7 +135,7 @@ def encode_archive(header: Mapping[str, Any], arrays: Mapping[str, Any]) -> byte
             raise TypeError(f"arrays must have non-empty str names, got {name!r}")
         if name == "header":
             raise ValueError("arrays must not have the name 'header' (it holds the header)")
-        a = np.ascontiguousarray(value)
+        a = np.array(value, order="C")  # a copy, of any shape (0-d included)
         if a.dtype.kind not in _KINDS:
             raise TypeError(f"arrays[{name!r}] must be numeric or bool, got dtype {a.dtype}")
         arrs[name] = a
@@ -143,8 +146,13 @@ def encode_archive(header: Mapping[str, Any], arrays: Mapping[str, Any]) -> byte
         text = json.dumps(head, sort_keys=True)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"header must hold JSON values only: {exc}") from exc
+    members = {"header": np.frombuffer(text.encode("utf-8"), dtype=np.uint8), **arrs}
     buf = io.BytesIO()
-    np.savez(buf, header=np.frombuffer(text.encode("utf-8"), dtype=np.uint8), **arrs)
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name, a in members.items():  # what np.savez writes, without its clock
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, a, allow_pickle=False)
     return buf.getvalue()
 
 

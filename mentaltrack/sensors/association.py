@@ -3,7 +3,9 @@
 The cups look alike, so a detection carries no name. The robot keeps each cup's
 identity (its *slot*: A, B, C) by visual tracking: each frame's detections are
 matched to the slots' predicted bearings by the assignment of least total
-squared bearing error (all ``m!`` assignments are scored; ``m = 3``). A slot
+squared bearing error, each pair's cost capped at the gate (an optimal linear
+assignment, :func:`scipy.optimize.linear_sum_assignment`: polynomial in the
+number of cups ``m``, where scoring all ``m!`` assignments is not). A slot
 matched to no detection, or to one farther than ``gate``, keeps its predicted
 bearing and is marked not visible for that frame.
 
@@ -13,14 +15,13 @@ The identities are given once, at the start, by the experimenter's labelling
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mentaltrack.dynamics._validation import check_array, check_positive
+from mentaltrack.dynamics._validation import check_array, check_batch, check_positive
 from mentaltrack.dynamics.model import wrap_angle
 from mentaltrack.sensors.camera import Detections
 
@@ -138,24 +139,32 @@ def associate(
     if range_gate is not None:
         range_gate = check_positive("range_gate", range_gate)
     pb = check_array("predicted.bearing", predicted.bearing)
-    m = pb.shape[-1]
-    if detections.bearing.shape != pb.shape:
+    m = pb.shape[-1] if pb.ndim else 0
+    if pb.ndim == 0 or detections.bearing.shape != pb.shape:
         raise ValueError(
             f"detections and predicted must have the same shape, got {detections.bearing.shape}"
             f" and {pb.shape}"
         )
-    perms = np.array(list(itertools.permutations(range(m))))  # (P, m): slot s <- detection p[s]
-    det_b = detections.bearing[..., perms]  # (..., P, m)
-    det_ok = detections.valid[..., perms]
-    err2 = wrap_angle(det_b - pb[..., None, :]) ** 2
+    for k in ("range", "elevation", "visible"):
+        if np.shape(getattr(predicted, k)) != pb.shape:
+            raise ValueError(f"predicted.{k} must have the shape of predicted.bearing "
+                             f"{pb.shape}, got {np.shape(getattr(predicted, k))}")
+    from scipy.optimize import linear_sum_assignment
+
+    # cost[..., s, p]: slot s continued by detection p, capped at gate**2 (what an
+    # unmatched slot costs); padding costs gate**2 too
+    err2 = wrap_angle(detections.bearing[..., None, :] - pb[..., :, None]) ** 2
     if range_gate is not None:
-        pr = check_array("predicted.range", predicted.range)[..., None, :]
-        far = (pr > 0) & (np.abs(detections.range[..., perms] - pr) > range_gate)
+        pr = check_array("predicted.range", predicted.range)[..., :, None]
+        far = (pr > 0) & (np.abs(detections.range[..., None, :] - pr) > range_gate)
         err2 = np.where(far, np.inf, err2)
-    # a slot left without a detection costs gate**2; a far match costs the same
-    cost = np.where(det_ok, np.minimum(err2, gate * gate), gate * gate).sum(axis=-1)
-    best = np.argmin(cost, axis=-1)  # (...)
-    choice = perms[best]  # (..., m)
+    cost = np.where(detections.valid[..., None, :], np.minimum(err2, gate * gate), gate * gate)
+    flat = cost.reshape(-1, m, m)
+    choice = np.empty((flat.shape[0], m), dtype=np.intp)  # slot s <- detection choice[s]
+    for i, c in enumerate(flat):
+        rows, cols = linear_sum_assignment(c)
+        choice[i, rows] = cols
+    choice = choice.reshape(pb.shape)
     take = lambda a: np.take_along_axis(a, choice, axis=-1)  # noqa: E731
     b, r, e, ok = (take(a) for a in (detections.bearing, detections.range,
                                      detections.elevation, detections.valid))
@@ -186,7 +195,14 @@ def label_initial(detections: Detections, true_bearing: Any) -> LabelledObservat
         Detections put in slot order; a cup not seen keeps its true bearing and
         is marked not visible.
     """
+    if not isinstance(detections, Detections):
+        raise TypeError(f"detections must be Detections, got {type(detections).__name__}")
     tb = check_array("true_bearing", true_bearing)
+    if tb.shape != detections.bearing.shape:
+        raise ValueError(
+            f"true_bearing must have the shape of detections.bearing "
+            f"{detections.bearing.shape} (one bearing per cup), got shape {tb.shape}"
+        )
     zeros = np.zeros_like(tb)
     return associate(
         detections,

@@ -29,7 +29,9 @@ class Detections:
     ----------
     bearing : numpy.ndarray, shape (..., m)
         Bearings of the detections from the optical axis, rad, positive to
-        the right; sorted left to right, padding (0) last.
+        the right; sorted left to right, padding (0) last. Every array is
+        checked on construction: finite, of one shape, ``valid`` bool,
+        ranges >= 0.
     range : numpy.ndarray, shape (..., m)
         Stereo ranges, m (0 where padded).
     elevation : numpy.ndarray, shape (..., m)
@@ -42,6 +44,24 @@ class Detections:
     range: np.ndarray
     elevation: np.ndarray
     valid: np.ndarray
+
+    def __post_init__(self) -> None:
+        b = check_array("bearing", self.bearing)
+        if b.ndim == 0:
+            raise ValueError(f"bearing must have shape (..., m), got shape {b.shape}")
+        r = check_array("range", self.range)
+        e = check_array("elevation", self.elevation)
+        valid = np.asarray(self.valid)
+        if valid.dtype != np.bool_:
+            raise TypeError(f"valid must be a bool array, got dtype {valid.dtype}")
+        for name, a in (("range", r), ("elevation", e), ("valid", valid)):
+            if a.shape != b.shape:
+                raise ValueError(f"{name} must have the shape of bearing {b.shape}, got "
+                                 f"shape {a.shape}")
+        if (r < 0).any():
+            raise ValueError(f"range must be >= 0, got {float(r.min())!r}")
+        for name, a in (("bearing", b), ("range", r), ("elevation", e), ("valid", valid)):
+            object.__setattr__(self, name, a)
 
     @property
     def count(self) -> np.ndarray:

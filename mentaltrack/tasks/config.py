@@ -61,8 +61,9 @@ QUICK_TRAINING: dict = {
     "experience": {"n_episodes": 4, "n_steps": 800},
 }
 
-#: Version of the on-disk run records; part of the config key.
-RECORD_FORMAT = 1
+#: Version of the on-disk run records (2: checksummed and bound, see tasks.store); part
+#: of the config key.
+RECORD_FORMAT = 2
 _EVAL, _TRAIN = 0, 1
 
 

@@ -401,7 +401,7 @@ def _encode_plain(value: Any, arrays: dict, where: str) -> Any:
         if a.dtype.kind not in "biuf":
             raise TypeError(f"{where} must hold numeric or bool arrays, got dtype {a.dtype}")
         name = f"a{len(arrays)}"
-        arrays[name] = np.ascontiguousarray(a)
+        arrays[name] = np.array(a, order="C")
         return {"scalar" if isinstance(value, np.generic) else "array": name}
     if isinstance(value, (list, tuple)):
         items = [_encode_plain(v, arrays, f"{where}[{i}]") for i, v in enumerate(value)]
