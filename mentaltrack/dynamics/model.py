@@ -78,7 +78,9 @@ def wrap_angle(a: Any) -> Any:
         floats, so the function serves scalar hot paths as well as arrays).
     """
     if isinstance(a, (list, tuple)):
-        a = np.asarray(a, dtype=float)
+        a = check_array("a", a, allow_nan=True)
+    elif a is None or isinstance(a, (str, bytes, bool, np.bool_)):
+        raise TypeError(f"a must be angles (a float or an array), got {a!r:.80}")
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 

@@ -43,6 +43,10 @@ def base_displacement(v: Any, omega: Any, dt: float) -> tuple[Any, Any, Any]:
         Chord of the arc (m) and heading change (rad).
     """
     ops = ops_for(v)
+    dt = check_positive("dt", dt)
+    if isinstance(ops, NumpyOps):
+        v = check_array("v", v)
+        omega = check_array("omega", omega)
     a = 0.5 * dt * omega
     chord = v * dt * ops.sinc(a)
     return chord * ops.cos(a), chord * ops.sin(a), omega * dt

@@ -386,7 +386,12 @@ def check_resources(
         Naming ``runs`` when the records would not fit in this machine's
         physical memory, or in the free space of ``out``'s disk.
     """
-    configs = [config] if isinstance(config, ExperimentConfig) else list(config)
+    if isinstance(config, ExperimentConfig):
+        configs = [config]
+    elif isinstance(config, Sequence) and not isinstance(config, str):
+        configs = list(config)
+    else:
+        configs = []
     if not configs or not all(isinstance(c, ExperimentConfig) for c in configs):
         raise TypeError(f"config must be an ExperimentConfig or a sequence of them, got "
                         f"{config!r:.200}")

@@ -258,11 +258,18 @@ class RunRecord:
         """
         if not isinstance(text, str):
             raise TypeError(f"text must be a str, got {type(text).__name__}")
-        d = json.loads(text)
+        try:
+            d = json.loads(text)
+        except ValueError as exc:
+            raise ValueError(f"text must be a record's JSON, got invalid JSON ({exc})") from None
         if not isinstance(d, dict) or d.get("format") != RECORD_FORMAT:
             got = d.get("format") if isinstance(d, dict) else type(d).__name__
-            raise ValueError(f"record format must be {RECORD_FORMAT}, got {got!r}")
-        return cls.from_dict(d)
+            raise ValueError(f"text must be a record of format {RECORD_FORMAT}, got format "
+                             f"{got!r}")
+        try:
+            return cls.from_dict(d)
+        except ValueError as exc:
+            raise ValueError(f"text holds a bad record: {exc}") from None
 
 
 def _list_array(name: str, value: Any, dtype: Any, ndim: int) -> np.ndarray:
