@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -652,8 +651,15 @@ def test_bad_input(case: Case) -> None:
     name = case.entry.message.get(case.param, case.param)
     if case.exc is FileNotFoundError:
         name = str(case.value)  # the file is its name
-    assert name in str(err.value), f"the message does not name {name!r}: {err.value}"
+    assert _names(str(err.value), name), f"the message does not name {name!r}: {err.value}"
     assert type(err.value) in (ValueError, TypeError, FileNotFoundError), type(err.value)
+
+
+def _names(message: str, name: str) -> bool:
+    """Whether ``message`` has ``name`` as a word (``u`` in "u must ...", not in "could")."""
+    import re
+
+    return re.search(rf"(?<![\w]){re.escape(name)}(?!\w)", message) is not None
 
 
 @pytest.mark.parametrize("e", ENTRIES, ids=[e.name for e in ENTRIES])
@@ -673,22 +679,22 @@ def special(name: str, exc: Any, param: str, owner: str | None = None) -> Callab
     return deco
 
 
-@special("f-mismatched-batch", ValueError, "u")
+@special("f-mismatched-batch", ValueError, "x and u")
 def _f_batch():
     fx().model.f(np.zeros((3, 6)), np.zeros((4, 5)))
 
 
-@special("Fx-mismatched-batch", ValueError, "u")
+@special("Fx-mismatched-batch", ValueError, "x and u")
 def _fx_batch():
     fx().model.Fx(np.zeros((3, 6)), np.zeros((4, 5)))
 
 
-@special("Fu-mismatched-batch", ValueError, "u")
+@special("Fu-mismatched-batch", ValueError, "x and u")
 def _fu_batch():
     fx().model.Fu(np.zeros((2, 3, 6)), np.zeros((4, 5)))
 
 
-@special("simulate-mismatched-batch", ValueError, "inputs")
+@special("simulate-mismatched-batch", ValueError, "x0 and inputs")
 def _sim_batch():
     fx().model.simulate(np.zeros((3, 6)), np.zeros((7, 4, 5)))
 
@@ -700,7 +706,7 @@ def _label_m():
     label_initial(fx().det, np.zeros(2))
 
 
-@special("Detections-nan-bearing", ValueError, "bearing")
+@special("Detections-nan-bearing", ValueError, "bearing must be finite")
 def _det_nan():
     from mentaltrack.sensors import Detections, associate
 
@@ -708,7 +714,7 @@ def _det_nan():
     associate(det, fx().obs)
 
 
-@special("Hx-at-a-cup", ValueError, "x")
+@special("Hx-at-a-cup", ValueError, "x must not put the robot at a landmark")
 def _hx_cup():
     x = fx().x.copy()
     x[:2] = fx().model.landmarks[1]
@@ -720,7 +726,7 @@ def _options():
     _tasks().run_experiment(_cfg(tracker_options={"ekff": {"bearing_noise": 0.1}}))
 
 
-@special("runs-1e11", ValueError, "runs")
+@special("runs-1e11", ValueError, "runs must be at most")
 def _runs():
     _tasks().run_experiment(_cfg(runs=100_000_000_000), _tmp() / "never")
 
@@ -768,7 +774,7 @@ def _missing():
 def test_issue_case(call: Callable, exc: Any, param: str) -> None:
     with pytest.raises(exc) as err:
         call()
-    assert param in str(err.value), f"the message does not name {param!r}: {err.value}"
+    assert _names(str(err.value), param), f"the message does not name {param!r}: {err.value}"
 
 
 # ------------------------------------------------------- the command line

@@ -86,7 +86,8 @@ def test_a_planted_pickle_never_runs(folder, tmp_path):
 
     bomb = pickle.dumps(Planted(marker))
     runs = out / "runs" / cfg.key()
-    targets = [_model(out, cfg, "gain-model-stage1-run0"), _model(out, cfg, "gain-model-stage3-run0"),
+    targets = [_model(out, cfg, "gain-model-stage1-run0"),
+               _model(out, cfg, "gain-model-stage3-run0"),
                runs / "gain-stage3-run0.json", runs / "dr-stage1-run1.json"]
     for p in targets:
         p.write_bytes(bomb)

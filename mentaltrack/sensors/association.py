@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from mentaltrack.dynamics._validation import check_array, check_batch, check_positive
+from mentaltrack.dynamics._validation import check_array, check_positive
 from mentaltrack.dynamics.model import wrap_angle
 from mentaltrack.sensors.camera import Detections
 

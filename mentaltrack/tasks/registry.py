@@ -151,7 +151,8 @@ class TrackerSpec:
 
     @property
     def model_codec(self) -> ModelCodec:
-        """The codec of the trained models: :attr:`codec`, or ``PLAIN_DATA``."""
+        """The codec of the trained models: ``codec``, or
+        :data:`~mentaltrack.tasks.store.PLAIN_DATA` when it is None."""
         return PLAIN_DATA if self.codec is None else self.codec
 
 
