@@ -141,6 +141,9 @@ def check_batch(core: dict[str, int], **arrays: np.ndarray) -> tuple[int, ...]:
         The arrays, by parameter name.
     """
     shapes = {n: a.shape[: a.ndim - core.get(n, 1)] for n, a in arrays.items()}
+    batch = max(shapes.values(), key=len)
+    if all(s == batch or s == () for s in shapes.values()):  # the common cases, fast
+        return batch
     try:
         return tuple(np.broadcast_shapes(*shapes.values()))
     except ValueError:
