@@ -23,6 +23,7 @@ from mentaltrack.dynamics import Abilities, RobotParams, point_in_next_frame, st
 from mentaltrack.tasks import ThreeCupsScene
 from mentaltrack.tasks.config import (
     CURRICULA,
+    RECORD_FORMAT,
     TRACKER_NAMES,
     ExperimentConfig,
     run_seed,
@@ -358,7 +359,7 @@ def test_trained_models_are_kept_and_only_missing_training_is_done(tmp_path):
                                                          (3, (0, 1, 2))]
     runs_dir = tmp_path / "runs" / cfg.key()
     model_dir = tmp_path / "models" / cfg.training_key()
-    assert len(list(model_dir.glob("gain-model-stage*-run*.pkl"))) == 9
+    assert len(list(model_dir.glob("gain-model-stage*-run*.npz"))) == 9
     # records lost, models kept: test again, train nothing
     for r in range(3):
         (runs_dir / f"gain-stage3-run{r}.json").unlink()
@@ -367,7 +368,7 @@ def test_trained_models_are_kept_and_only_missing_training_is_done(tmp_path):
     assert TRAIN_CALLS == [] and len(second.computed) == 3
     # record and model of stage 3, run 1 lost: only that training, from stage 2's model
     (runs_dir / "gain-stage3-run1.json").unlink()
-    (model_dir / "gain-model-stage3-run1.pkl").unlink()
+    (model_dir / "gain-model-stage3-run1.npz").unlink()
     TRAIN_CALLS.clear()
     third = run_experiment(cfg, tmp_path, specs=SPECS, n_jobs=1)
     assert [(s, runs) for s, runs, _ in TRAIN_CALLS] == [(3, (1,))]
@@ -377,7 +378,7 @@ def test_trained_models_are_kept_and_only_missing_training_is_done(tmp_path):
     assert [r.to_json() for r in third.records] == [r.to_json() for r in first.records]
     # a damaged model is trained again
     (runs_dir / "gain-stage1-run0.json").unlink()
-    (model_dir / "gain-model-stage1-run0.pkl").write_bytes(b"garbage")
+    (model_dir / "gain-model-stage1-run0.npz").write_bytes(b"garbage")
     TRAIN_CALLS.clear()
     fourth = run_experiment(cfg, tmp_path, specs=SPECS, n_jobs=1)
     assert [(s, runs) for s, runs, _ in TRAIN_CALLS] == [(1, (0,))]
@@ -460,7 +461,7 @@ def test_record_json_round_trip_is_exact():
         assert np.array_equal(a, b)
     assert back.to_json() == rec.to_json() and back.filename == "dr-stage3-run1.json"
     with pytest.raises(ValueError, match="format"):
-        RunRecord.from_json(rec.to_json().replace('"format": 1', '"format": 99'))
+        RunRecord.from_json(rec.to_json().replace(f'"format": {RECORD_FORMAT}', '"format": 99'))
 
 
 # ------------------------------------------------------------------ config
