@@ -1,6 +1,7 @@
 """The ``mentaltrack`` command line.
 
-``mentaltrack reproduce --out DIR [--runs N] [--seed S] [--trackers learned,ekf,mpc] [--quick]``
+``mentaltrack reproduce --out DIR [--runs N] [--seed S] [--trackers learned,ekf,mpc,still]
+[--learning online|scripted] [--preset paper|library] [--quick]``
 runs the paper's three-cups experiment end to end and writes ``DIR/summary.json``,
 ``DIR/choices.csv``, ``DIR/figure5.png``, ``DIR/figure6.png``, ``DIR/figure7.png``
 and ``DIR/trackers.png``; finished runs are kept in ``DIR/runs/`` and a rerun
@@ -23,7 +24,9 @@ from collections.abc import Sequence
 __all__ = ["main", "build_parser"]
 
 _BACKENDS = ("loky", "threading", "multiprocessing", "dask", "ray")
-_DEFAULT_TRACKERS = "learned,ekf,mpc"  # kept equal to config.TRACKER_NAMES (a test checks)
+_DEFAULT_TRACKERS = "learned,ekf,mpc,still"  # kept equal to config.TRACKER_NAMES (a test checks)
+_LEARNING = ("online", "scripted")  # kept equal to config.LEARNING_LOOPS (a test checks)
+_PRESETS = ("paper", "library")  # kept equal to config.PRESET_NAMES (a test checks)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -71,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--trackers", default=_DEFAULT_TRACKERS, metavar="NAMES",
                        help=f"comma-separated trackers (default {_DEFAULT_TRACKERS}; "
                        "also: servo)")
+        p.add_argument("--learning", default="online", choices=_LEARNING,
+                       help="how the learned tracker learns: online, from its own behaviour "
+                       "(default), or scripted, from experience recorded beforehand")
+        p.add_argument("--preset", default="paper", choices=_PRESETS,
+                       help="the learned tracker's hyperparameters: the paper's plain networks "
+                       "(default) or the library's choices")
         p.add_argument("--quick", action="store_true",
                        help="the CI smoke run: 2 runs, short trips, small training budget")
         p.add_argument("--jobs", type=int, default=None, metavar="N",
@@ -163,7 +172,8 @@ def _check_writable(out: str) -> None:
 def _config(args: argparse.Namespace, trackers: tuple) -> object:
     from mentaltrack.tasks.config import ExperimentConfig
 
-    changes: dict = {"seed": args.seed, "trackers": trackers}
+    changes: dict = {"seed": args.seed, "trackers": trackers, "learning": args.learning,
+                     "preset": args.preset}
     if args.runs is not None:
         changes["runs"] = args.runs
     return ExperimentConfig.quick(**changes) if args.quick else ExperimentConfig(**changes)

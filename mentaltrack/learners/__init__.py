@@ -8,10 +8,16 @@ The learned half of the library (DESIGN section 2, "Networks"):
 - :mod:`~mentaltrack.learners.networks` -- the architecture (the paper's
   6-15-3 forward and 5-15-1 inverse model by default, :class:`NetworkSpec`),
   the flat weight layout and the input/output :class:`Scaling`;
+- :mod:`~mentaltrack.learners.online` -- online, closed-loop learning: the
+  :class:`World` the robot acts in (it returns only what a robot senses) and
+  the loop :class:`OnlineLearning`, whose state is explicit
+  (:class:`OnlineState`) and whose stream can be recorded (:class:`Stream`);
 - :mod:`~mentaltrack.learners.training` -- :class:`DistalTeacher`, the
   scikit-learn-style trainer: forward model first on its prediction error,
   then the inverse model through the frozen forward model, with the paper's
-  stop rule (:class:`StopRule`), many runs in one vectorised computation;
+  stop rule (:class:`StopRule`), online in a :class:`World` or on recorded
+  experience, many runs in one vectorised computation; the ``"paper"`` and
+  ``"library"`` :data:`PRESETS`;
 - :mod:`~mentaltrack.learners.models` -- :class:`LearnedPair`, one run's
   trained networks (NumPy evaluation, PyTorch modules on demand);
 - :mod:`~mentaltrack.learners.curriculum` -- the stages trained
@@ -33,15 +39,29 @@ from mentaltrack.learners.experience import (
     ExperienceConfig,
     as_seed_sequences,
     derived_seed,
+    gaze_limits,
     generate_experience,
 )
 from mentaltrack.learners.io import load_pairs, save_pairs
 from mentaltrack.learners.models import LearnedPair, rescale_weights
 from mentaltrack.learners.networks import ACTIVATIONS, Layout, NetworkSpec, Scaling
+from mentaltrack.learners.online import (
+    GAZE_CONDITIONS,
+    OnlineExperience,
+    OnlineLearning,
+    OnlineState,
+    Sensed,
+    Stream,
+    World,
+    WorldState,
+)
 from mentaltrack.learners.training import (
     DISTAL_ERRORS,
     OPTIMIZERS,
+    PHASES,
+    PRESETS,
     SCHEDULES,
+    STOP_UNITS,
     DistalTeacher,
     PhaseResult,
     StopRule,
@@ -52,8 +72,12 @@ __all__ = [
     "ACTIVATIONS",
     "CURRICULUM_SCHEDULES",
     "DISTAL_ERRORS",
+    "GAZE_CONDITIONS",
     "OPTIMIZERS",
+    "PHASES",
+    "PRESETS",
     "SCHEDULES",
+    "STOP_UNITS",
     "DistalTeacher",
     "Experience",
     "ExperienceConfig",
@@ -62,13 +86,21 @@ __all__ = [
     "LearnedPair",
     "Layout",
     "NetworkSpec",
+    "OnlineExperience",
+    "OnlineLearning",
+    "OnlineState",
     "PhaseResult",
     "Scaling",
+    "Sensed",
     "StageTraining",
     "StopRule",
+    "Stream",
     "TrainingResult",
+    "World",
+    "WorldState",
     "as_seed_sequences",
     "derived_seed",
+    "gaze_limits",
     "generate_experience",
     "load_pairs",
     "rescale_weights",

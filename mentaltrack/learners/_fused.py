@@ -127,10 +127,17 @@ def mlp_backward(layout: Layout, act: str, views: tuple[np.ndarray, np.ndarray],
 
 
 class ForwardKernel:
-    """One forward-model step: minibatch prediction error and its gradient."""
+    """One forward-model step: minibatch prediction error and its gradient.
 
-    def __init__(self, layout: Layout, act: str, x: np.ndarray, t: np.ndarray) -> None:
+    The step's error is the mean squared error in scaled units, or -- given
+    each run's output scales ``out_scale`` (R, O) -- the mean squared bearing
+    error in rad².
+    """
+
+    def __init__(self, layout: Layout, act: str, x: np.ndarray, t: np.ndarray,
+                 out_scale: np.ndarray | None = None) -> None:
         # x (R, N, I + 1) scaled inputs with a column of ones; t (R, N, O) scaled targets
+        self.weights = None if out_scale is None else np.asarray(out_scale, x.dtype) ** 2
         self.layout, self.act = layout, act
         self.n = x.shape[1]
         self.k = x.shape[-1]
@@ -155,7 +162,10 @@ class ForwardKernel:
         views = self.views(theta)
         e = mlp_forward(lay, self.act, views, x, a)
         e -= t
-        err = np.einsum("rbo,rbo->r", e, e)
+        if self.weights is None:
+            err = np.einsum("rbo,rbo->r", e, e)
+        else:
+            err = np.einsum("rbo,rbo,ro->r", e, e, self.weights[runs])
         err *= self.dtype.type(1.0 / (b * lay.n_out))
         e *= self.dtype.type(2.0 / (b * lay.n_out))
         mlp_backward(lay, self.act, views, self.grad_views(grad), x, a, e, work)
@@ -173,7 +183,12 @@ class InverseKernel:
 
     def __init__(self, inv: Layout, fwd: Layout, act: str, target: int, x: np.ndarray,
                  e0: np.ndarray, fwd_theta: np.ndarray, mode: str,
-                 world: Callable | None = None) -> None:
+                 world: Callable | None = None, target_scale: np.ndarray | None = None
+                 ) -> None:
+        # target_scale (R,): each run's output scale of the target; given, the step's error
+        # is the target's squared bearing error in rad², else the command error (J e)^2
+        self.weights = (None if target_scale is None
+                        else np.asarray(target_scale, x.dtype) ** 2)
         # x (R, N, k + 1): scaled (y, u_m) and a column of ones; e0 (R, N): the part of the
         # scaled distal error that does not depend on the network; fwd_theta (R, P_f)
         self.inv, self.fwd, self.act, self.target = inv, fwd, act, target
@@ -230,8 +245,11 @@ class InverseKernel:
             e += e0
         else:
             e = self.world(runs, flat, u).reshape(ra, b, 1).astype(dt)
-        du = jac * e  # the command error, scaled units
-        err = np.einsum("rbo,rbo->r", du, du)
+        if self.weights is None:
+            du = jac * e  # the command error, scaled units
+            err = np.einsum("rbo,rbo->r", du, du)
+        else:
+            err = np.einsum("rbo,rbo->r", e, e) * self.weights[runs]
         err *= dt.type(1.0 / b)
         jac *= e
         jac *= dt.type(2.0 / b)
@@ -298,6 +316,36 @@ class SGD:
 
     def keep(self, rows: np.ndarray) -> None:
         self.buf = self.buf[rows]
+
+
+def masked_step(kind: str, theta: np.ndarray, grad: np.ndarray, moments: tuple[np.ndarray, ...],
+                steps: np.ndarray, lr: np.ndarray, learn: np.ndarray, *, momentum: float = 0.0,
+                betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8
+                ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """One optimiser step of the runs that learn, each at its own step count (online loop).
+
+    ``theta``, ``grad`` (R, P); ``moments`` the optimiser's state (SGD: the
+    momentum buffer; Adam: first and second moments), (R, P) each; ``steps``
+    (R,) the updates each run made before this one; ``lr`` (R,); ``learn``
+    (R,) bool. Returns the new weights and moments (new arrays); runs that do
+    not learn keep theirs exactly. The arithmetic of a run is that of
+    :class:`SGD` / :class:`Adam` (``torch.optim``), elementwise per run.
+    """
+    keep = learn[:, None]
+    if kind == "sgd":
+        (buf,) = moments
+        if momentum:
+            buf = np.where(keep, np.where((steps == 0)[:, None], grad, buf * momentum + grad), buf)
+            grad = buf
+        return np.where(keep, theta - lr[:, None] * grad, theta), (buf,)
+    m, v = moments
+    b1, b2 = betas
+    m = np.where(keep, m * b1 + grad * (1.0 - b1), m)
+    v = np.where(keep, v * b2 + grad * grad * (1.0 - b2), v)
+    bc1 = 1.0 - b1 ** (steps + 1.0)
+    bc2 = 1.0 - b2 ** (steps + 1.0)
+    denom = np.sqrt(v) / np.sqrt(bc2)[:, None] + eps
+    return np.where(keep, theta - (lr / bc1)[:, None] * (m / denom), theta), (m, v)
 
 
 # ------------------------------------------------------------------ the loop

@@ -81,7 +81,7 @@ from mentaltrack.dynamics._validation import (
 from mentaltrack.sensors import Camera, Odometry
 
 __all__ = ["ExperienceConfig", "Experience", "generate_experience", "as_seed_sequences",
-           "derived_seed"]
+           "derived_seed", "gaze_limits"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -372,16 +372,35 @@ class Experience:
         )
 
 
+def gaze_limits(body_share: Any, params: Any) -> np.ndarray:
+    """Largest gaze rate a synergy realises without a joint at its rate limit, per share.
+
+    Parameters
+    ----------
+    body_share : array_like, shape (...)
+        The turret's share of the gaze command, in [0, 1] (0 when the body does
+        not serve the gaze).
+    params : RobotParams
+        The robot's rate limits.
+
+    Returns
+    -------
+    numpy.ndarray, shape (...)
+        :math:`u_{max} = \\min(\\dot\\phi_{max}/s,\\ \\dot\\psi_{max}/(1 - s))`, rad/s
+        (a term is left out when its share is 0).
+    """
+    share = np.asarray(body_share, dtype=float)
+    turret = np.where(share > 0.0, params.turret_rate_max / np.where(share > 0.0, share, 1.0),
+                      np.inf)
+    pan = np.where(share < 1.0, params.pan_rate_max / np.where(share < 1.0, 1.0 - share, 1.0),
+                   np.inf)
+    return np.minimum(turret, pan)
+
+
 def _gaze_limit(abilities: Abilities, model: RobotModel) -> float:
     """Largest gaze rate the synergy realises without a joint at its rate limit."""
     share = abilities.body_share if abilities.body_rotation else 0.0
-    p = model.params
-    limits = []
-    if share > 0.0:
-        limits.append(p.turret_rate_max / share)
-    if share < 1.0:
-        limits.append(p.pan_rate_max / (1.0 - share))
-    return float(min(limits))
+    return float(gaze_limits(share, model.params))
 
 
 def generate_experience(

@@ -370,6 +370,49 @@ class Scaling:
         t_off = np.zeros(t.shape[1]) if residual else t.mean(axis=0)
         return cls(mean, scale, t_off, t_std, still)
 
+    @classmethod
+    def from_limits(cls, n_cups: int, params: Any, field_of_view: float, *,
+                    residual: bool) -> Scaling:
+        """Scaling fixed in advance from what the robot knows of itself.
+
+        Online learning cannot standardise on its experience before it has
+        had it; the robot's own limits give the scales instead, the same for
+        every stage (so a curriculum needs no rescaling between stages).
+
+        Parameters
+        ----------
+        n_cups : int
+            Number of cups ``m``.
+        params : RobotParams
+            The robot's limits (``v_max``, ``omega_max``, ``pan_rate_max``,
+            ``dt``).
+        field_of_view : float
+            Horizontal field of view of the camera, rad.
+        residual : bool
+            Whether the forward model predicts the change of the bearings.
+
+        Returns
+        -------
+        Scaling
+            Offsets 0. Input scales: half the field of view for the bearings
+            (rad), ``v_max`` (m/s), ``omega_max`` (rad/s) and ``pan_rate_max``
+            for the gaze command (rad/s). Output scales: ``pan_rate_max * dt``
+            (the largest change of bearing the head alone makes in one step)
+            for a residual network, half the field of view otherwise.
+        """
+        from mentaltrack.dynamics import RobotParams
+        from mentaltrack.dynamics._validation import check_interval
+
+        m = check_int("n_cups", n_cups, minimum=1)
+        if not isinstance(params, RobotParams):
+            raise TypeError(f"params must be a RobotParams, got {type(params).__name__}")
+        half = 0.5 * check_interval("field_of_view", field_of_view, 0.0, 2 * math.pi)
+        if not isinstance(residual, (bool, np.bool_)):
+            raise TypeError(f"residual must be a bool, got {residual!r}")
+        scale = np.array([half] * m + [params.v_max, params.omega_max, params.pan_rate_max])
+        out = params.pan_rate_max * params.dt if residual else half
+        return cls(np.zeros(m + 3), scale, np.zeros(m), np.full(m, out))
+
     def to_dict(self) -> dict:
         """The five arrays as lists (JSON-ready).
 

@@ -39,7 +39,10 @@ __all__ = [
     "TRACKER_NAMES",
     "LOCOMOTION_MODES",
     "CURRICULA",
+    "LEARNING_LOOPS",
+    "PRESET_NAMES",
     "QUICK_TRAINING",
+    "QUICK_ONLINE_TRAINING",
     "RECORD_FORMAT",
     "ExperimentConfig",
     "stage_abilities",
@@ -49,13 +52,22 @@ __all__ = [
 ]
 
 #: Trackers the library runs by default, in their default order.
-TRACKER_NAMES: tuple[str, ...] = ("learned", "ekf", "mpc")
+TRACKER_NAMES: tuple[str, ...] = ("learned", "ekf", "mpc", "still")
 #: Values of :attr:`ExperimentConfig.locomotion`.
 LOCOMOTION_MODES: tuple[str, ...] = ("paper", "active", "passive")
 #: Values of :attr:`ExperimentConfig.curriculum`.
 CURRICULA: tuple[str, ...] = ("staged", "independent", "all_at_once")
 
-#: The training budget of :meth:`ExperimentConfig.quick` (the CI smoke run).
+#: Values of :attr:`ExperimentConfig.learning`.
+LEARNING_LOOPS: tuple[str, ...] = ("online", "scripted")
+#: Values of :attr:`ExperimentConfig.preset` (:data:`mentaltrack.learners.PRESETS`).
+PRESET_NAMES: tuple[str, ...] = ("paper", "library")
+
+#: The online training budget of :meth:`ExperimentConfig.quick` (the CI smoke run).
+QUICK_ONLINE_TRAINING: dict = {
+    "teacher": {"forward_stop": {"max_steps": 2500}, "inverse_stop": {"max_steps": 1500}},
+}
+#: The scripted training budget of :meth:`ExperimentConfig.quick` (``learning="scripted"``).
 QUICK_TRAINING: dict = {
     "teacher": {"forward_stop": {"max_steps": 3000}, "inverse_stop": {"max_steps": 1500}},
     "experience": {"n_episodes": 4, "n_steps": 800},
@@ -170,6 +182,18 @@ class ExperimentConfig:
         Index of a distinctive cup whose identity the camera recognises, or
         ``None`` (all cups identical, the paper). See
         :func:`mentaltrack.tasks.scoring.choose`.
+    learning : {"online", "scripted"}
+        How the learned tracker learns: ``"online"`` (default; in the loop,
+        from the stream of its own behaviour, :mod:`mentaltrack.learners.online`)
+        or ``"scripted"`` (offline, from experience recorded beforehand with a
+        scripted servo, :func:`mentaltrack.learners.generate_experience`).
+    preset : {"paper", "library"}
+        The learned tracker's hyperparameters (:data:`mentaltrack.learners.PRESETS`):
+        ``"paper"`` (default; the plain 6-15-3 / 5-15-1 networks, plain SGD,
+        one sample a step, the performance error, the stop rule in rad²) or
+        ``"library"`` (shortcut and residual networks, Adam on minibatches of
+        32, the predicted performance error, the stop rule in scaled units).
+        ``training["teacher"]`` changes hyperparameters on top of it.
     curriculum : str
         How learning trackers are trained across stages: ``"staged"`` (stage
         ``k`` starts from stage ``k-1``'s weights, the paper's development),
@@ -178,7 +202,12 @@ class ExperimentConfig:
         of stage 3, tested in every stage).
     training : dict
         Hyperparameters of the learning trackers' training (JSON values),
-        passed to their trainer; empty means the trainer's defaults.
+        passed to their trainer; empty means the preset's. For the learned
+        tracker: ``{"teacher": {...}, "experience": {...}}``, the teacher's
+        changes on top of the preset (a stop rule as a dict of the fields
+        that change) and the fields of the experience
+        (:class:`~mentaltrack.learners.OnlineExperience` online,
+        :class:`~mentaltrack.learners.ExperienceConfig` scripted).
     tracker_options : dict
         Per-tracker options, ``{name: {option: value}}`` (JSON values), passed
         to that tracker's builder.
@@ -208,6 +237,8 @@ class ExperimentConfig:
     vision_during_move: bool = False
     landmark: int | None = None
     curriculum: str = "staged"
+    learning: str = "online"
+    preset: str = "paper"
     training: dict = field(default_factory=dict)
     tracker_options: dict = field(default_factory=dict)
 
@@ -260,6 +291,10 @@ class ExperimentConfig:
             set_("landmark", lm)
         if self.curriculum not in CURRICULA:
             raise ValueError(f"curriculum must be one of {CURRICULA}, got {self.curriculum!r}")
+        if self.learning not in LEARNING_LOOPS:
+            raise ValueError(f"learning must be one of {LEARNING_LOOPS}, got {self.learning!r}")
+        if self.preset not in PRESET_NAMES:
+            raise ValueError(f"preset must be one of {PRESET_NAMES}, got {self.preset!r}")
         if not isinstance(self.training, Mapping):
             raise TypeError(f"training must be a dict, got {type(self.training).__name__}")
         set_("training", json_ready(self.training, "training"))
@@ -297,8 +332,9 @@ class ExperimentConfig:
 
         Trips take 10 steps between locations (the fewest within the default
         speed limit ``v_max``) instead of 15, and the learned tracker trains
-        on :data:`QUICK_TRAINING` (a fraction of the paper's budget: it runs,
-        it does not reproduce the paper).
+        on :data:`QUICK_ONLINE_TRAINING` (online) or :data:`QUICK_TRAINING`
+        (scripted): a fraction of the paper's budget -- it runs, it does not
+        reproduce the paper.
 
         Parameters
         ----------
@@ -309,7 +345,9 @@ class ExperimentConfig:
         -------
         ExperimentConfig
         """
-        base: dict[str, Any] = dict(runs=2, steps_per_location=10, training=QUICK_TRAINING)
+        learning = changes.get("learning", "online")
+        quick = QUICK_TRAINING if learning == "scripted" else QUICK_ONLINE_TRAINING
+        base: dict[str, Any] = dict(runs=2, steps_per_location=10, training=quick)
         base.update(changes)
         return cls(**base)
 

@@ -147,65 +147,97 @@ def tracker_specs() -> dict[str, TrackerSpec]:
     Returns
     -------
     dict of str to TrackerSpec
-        ``learned``, ``ekf``, ``mpc`` and ``servo``.
+        ``learned``, ``ekf``, ``mpc``, ``servo`` and ``still`` (the null
+        tracker: the head keeps still relative to the body).
     """
     return {
         "learned": TrackerSpec("learned", _learned_build, _learned_train, _learned_check),
         "ekf": TrackerSpec("ekf", _ekf_build),
         "mpc": TrackerSpec("mpc", _mpc_build),
         "servo": TrackerSpec("servo", _servo_build),
+        "still": TrackerSpec("still", _still_build),
     }
 
 
 _TRAINING_KEYS = ("teacher", "experience")
 
 
-def _learned_setup(training: Mapping[str, Any]) -> tuple[Any, Any]:
-    """``config.training`` as a DistalTeacher and an ExperienceConfig (validated)."""
-    from mentaltrack.learners import DistalTeacher, ExperienceConfig, StopRule
+def _learned_setup(config: ExperimentConfig) -> tuple[Any, Any]:
+    """The learned tracker's DistalTeacher and experience configuration, checked.
 
+    The teacher is ``config.preset`` with ``config.training["teacher"]``
+    changed on top of it (a stop rule given as a dict changes only the fields
+    it names); the experience is an ``OnlineExperience`` (online) or an
+    ``ExperienceConfig`` (scripted) of ``config.training["experience"]``.
+    """
+    from mentaltrack.learners import (
+        PRESETS,
+        DistalTeacher,
+        ExperienceConfig,
+        OnlineExperience,
+        StopRule,
+    )
+
+    training = config.training
     unknown = sorted(set(training) - set(_TRAINING_KEYS))
     if unknown:
         raise ValueError(
             f"training must have only the keys {_TRAINING_KEYS} for the learned tracker, "
             f"got {unknown}"
         )
+    preset = PRESETS[config.preset]
     teacher = dict(training.get("teacher", {}))
     for k in ("forward_stop", "inverse_stop"):
         if isinstance(teacher.get(k), dict):
-            teacher[k] = StopRule(**teacher[k])
+            base = preset.get(k, StopRule()).to_dict()
+            teacher[k] = StopRule(**{**base, **teacher[k]})
     if "betas" in teacher:
         teacher["betas"] = tuple(teacher["betas"])
     teacher.setdefault("progress", False)
     experience = dict(training.get("experience", {}))
     if "radius_range" in experience:
         experience["radius_range"] = tuple(experience["radius_range"])
+    online = config.learning == "online"
     try:
-        return DistalTeacher(**teacher), ExperienceConfig(**experience)
+        built = DistalTeacher.preset(config.preset, **teacher)
+        exp = (OnlineExperience if online else ExperienceConfig)(**experience)
     except TypeError as exc:
         raise TypeError(f"training has a bad entry: {exc}") from None
+    # scikit-learn's convention: hyperparameters are checked at fit; check them now
+    built._resolve(config.scene.robot_model(config.robot).n_landmarks, config.scene.target,
+                   online=online)
+    return built, exp
 
 
 def _learned_check(config: ExperimentConfig) -> None:
-    _learned_setup(config.training)
+    _learned_setup(config)
 
 
 def _learned_train(ctx: TrainContext) -> list[Trained]:
-    """Distal-teacher training of one stage for a batch of runs (NumPy, vectorised)."""
-    from mentaltrack.learners import generate_experience
+    """Distal-teacher training of one stage for a batch of runs (NumPy, vectorised).
+
+    Online (``config.learning == "online"``) the networks learn in a
+    :class:`~mentaltrack.learners.World` of the batch's runs; scripted, on
+    experience generated for them beforehand.
+    """
+    from mentaltrack.learners import World, generate_experience
 
     cfg = ctx.config
-    teacher, exp_config = _learned_setup(cfg.training)
+    teacher, exp_config = _learned_setup(cfg)
     camera, odometry = instruments(cfg)
     model = cfg.scene.robot_model(cfg.robot)
-    exp = generate_experience(model, ctx.abilities, list(ctx.seeds), exp_config,
-                              camera=camera, odometry=odometry)
-    teacher.fit(exp, init=None if ctx.init is None else list(ctx.init))
-    res = teacher.result_
+    if cfg.learning == "online":
+        data: Any = World(model, ctx.abilities, list(ctx.seeds), exp_config, camera=camera,
+                          odometry=odometry)
+    else:
+        data = generate_experience(model, ctx.abilities, list(ctx.seeds), exp_config,
+                                   camera=camera, odometry=odometry)
+    teacher.fit(data, init=None if ctx.init is None else list(ctx.init))
+    res, ref = teacher.result_, teacher.reference_errors_
     out = []
     for i, pair in enumerate(teacher.pairs_):
         fwd, inv = int(res.forward.steps[i]), int(res.inverse.steps[i])
-        out.append(Trained(pair, {
+        info = {
             "steps": fwd + inv,
             "forward_steps": fwd,
             "inverse_steps": inv,
@@ -214,8 +246,21 @@ def _learned_train(ctx: TrainContext) -> list[Trained]:
             "forward_error": float(res.forward.final_error[i]),
             "inverse_error": float(res.inverse.final_error[i]),
             "stage": ctx.stage,
-        }))
+            "learning": cfg.learning,
+            "preset": cfg.preset,
+            "stop_units": [teacher.forward_stop.units, teacher.inverse_stop.units],
+        }
+        if ref is not None:
+            info.update(identity_error=float(ref["identity"][i]),
+                        noise_floor=float(ref["noise_floor"]))
+        out.append(Trained(pair, info))
     return out
+
+
+def _still_build(ctx: BuildContext) -> MentalTracker:
+    from mentaltrack.trackers.still import StillTracker
+
+    return StillTracker(ctx.abilities, **ctx.options)
 
 
 def _learned_build(ctx: BuildContext) -> MentalTracker:

@@ -96,7 +96,16 @@ class ExperimentResult:
         -------
         dict
             ``scene``, ``egocentric_rate_geometry``, ``trackers``, ``config``,
-            ``seconds`` (see :func:`reproduce`).
+            ``seconds`` (see :func:`reproduce`). For a tracker that learns,
+            each stage also holds ``training``: ``forward_steps`` and
+            ``inverse_steps`` (``{"median", "min", "max"}`` over runs of the
+            steps each network trained in that stage), ``forward_converged``
+            and ``inverse_converged`` (runs that met the stop rule before the
+            budget), ``runs``, the stop rules' ``units``, and -- online --
+            ``reference_errors`` (``identity``, the median error of predicting
+            no change, and ``noise_floor``, the camera noise of two frames,
+            rad², beside the rule's 0.0005) and ``forward_error`` (the median
+            final error, rad²).
         """
         scene = self.config.scene
         trackers = {
@@ -108,6 +117,9 @@ class ExperimentResult:
             for name, by_stage in steps.items():
                 for k, value in by_stage.items():
                     trackers[name][f"stage{k}"]["training_steps"] = value
+        for name, by_stage in _training_block(self.records).items():
+            for k, value in by_stage.items():
+                trackers[name][f"stage{k}"]["training"] = value
         locs = scene.locations
         return {
             "scene": {
@@ -148,6 +160,42 @@ class ExperimentResult:
                 w.writerow([rec.tracker, rec.stage, rec.run, k, c, scene.target, int(ego[k]),
                             int(occ[k])])
         return buf.getvalue()
+
+
+def _spread(values: list) -> dict:
+    a = np.asarray(values, dtype=float)
+    return {"median": float(np.median(a)), "min": float(a.min()), "max": float(a.max())}
+
+
+def _training_block(records: Sequence[RunRecord]) -> dict:
+    """Per tracker and stage: steps of each network, runs that met the stop rule."""
+    acc: dict[str, dict[int, list]] = {}
+    for rec in records:
+        t = rec.training
+        if not t or not isinstance(t.get("stage"), dict) or "forward_steps" not in t["stage"]:
+            continue
+        acc.setdefault(rec.tracker, {}).setdefault(rec.stage, []).append(t["stage"])
+    out: dict = {}
+    for name, by_stage in acc.items():
+        out[name] = {}
+        for k, infos in by_stage.items():
+            block = {
+                "forward_steps": _spread([i["forward_steps"] for i in infos]),
+                "inverse_steps": _spread([i["inverse_steps"] for i in infos]),
+                "forward_converged": int(sum(bool(i["forward_converged"]) for i in infos)),
+                "inverse_converged": int(sum(bool(i["inverse_converged"]) for i in infos)),
+                "runs": len(infos),
+            }
+            if "stop_units" in infos[0]:
+                block["units"] = list(infos[0]["stop_units"])
+            if all("identity_error" in i for i in infos):
+                block["reference_errors"] = {
+                    "identity": float(np.median([i["identity_error"] for i in infos])),
+                    "noise_floor": float(infos[0]["noise_floor"]),
+                }
+                block["forward_error"] = float(np.median([i["forward_error"] for i in infos]))
+            out[name][k] = block
+    return out
 
 
 def _training_steps(records: Sequence[RunRecord]) -> dict:

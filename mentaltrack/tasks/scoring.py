@@ -10,7 +10,9 @@ Each choice is compared with two predictions taken from the scene's geometry:
 the **egocentric** one (the cup at the same place in view as the target was at
 location 0, :attr:`ThreeCupsScene.egocentric_prediction`) and the
 **allocentric** one (the target). :func:`summarise_choices` turns the choices of
-many runs into the rates of figure 5 with 95% intervals over runs.
+many runs into the rates of figure 5 with 95% intervals that account for both
+sources of variation -- the runs (seeds) and the locations, each rate being a
+table of binary choices (:func:`rate_interval`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ __all__ = [
     "paper_claims",
     "choose",
     "mean_interval",
+    "rate_interval",
     "Rate",
     "StageSummary",
     "summarise_choices",
@@ -127,7 +130,7 @@ class Rate:
     mean : float
         Mean over runs of the per-run rate, in [0, 1].
     low, high : float
-        Ends of the 95% interval, in [0, 1] (see :func:`mean_interval`).
+        Ends of the 95% interval, in [0, 1] (see :func:`rate_interval`).
     """
 
     mean: float
@@ -179,6 +182,78 @@ def mean_interval(per_run: Any) -> Rate:
     return Rate(mean, max(0.0, mean - half), min(1.0, mean + half))
 
 
+def rate_interval(outcomes: Any) -> Rate:
+    """Rate of a runs x locations table of binary choices, with an honest 95% interval.
+
+    Parameters
+    ----------
+    outcomes : array_like of bool, shape (runs, locations)
+        Whether each choice counts (e.g. chose the target), per run and
+        location (at least one of each).
+
+    Returns
+    -------
+    Rate
+        ``mean`` the rate pooled over the table (= the mean of the runs'
+        rates); ``low``, ``high`` the Wilson score interval with the effective
+        number of choices of the table's design (Notes).
+
+    Notes
+    -----
+    A rate here is the mean of an :math:`R \times L` table of binary choices
+    :math:`x_{rl}` (runs, locations). Both margins vary: runs are seeds, and
+    the 20 locations are a sample of the circle. With the two-way random
+    model :math:`x_{rl} = \mu + a_r + b_l + e_{rl}`, the variance of the
+    table's mean is :math:`\sigma_a^2/R + \sigma_b^2/L + \sigma_e^2/(RL)`,
+    estimated without bias from the mean squares of the two-way analysis of
+    variance (rows, columns, residual) as
+
+    .. math::  \hat V = \frac{MS_R + MS_L - MS_E}{R L},
+
+    which gives the effective number of independent choices :math:`n_{eff} =
+    \hat p(1 - \hat p)/\hat V`, kept in :math:`[1, RL]` (the design effect
+    :math:`RL/n_{eff} \ge 1`). The interval is Wilson's score interval for
+    :math:`\hat p` with :math:`n_{eff}` choices, so it stays inside [0, 1]
+    and has non-zero width whatever the data. With independent choices
+    :math:`n_{eff} \approx RL`; when every run makes the same choices,
+    :math:`\hat V = \hat p(1-\hat p)/(L-1)` and the locations are the
+    independent units (:math:`n_{eff} = L - 1`); when every choice is the
+    same (:math:`\hat p \in \{0, 1\}`) the spread cannot be estimated and
+    :math:`n_{eff} = L` (runs that all agree count as one). This replaces
+    the Student-t interval over runs (:func:`mean_interval`), which has zero
+    width when every run gives the same rate, though each rate rests on 20
+    binary choices.
+    """
+    x = np.asarray(outcomes)
+    if x.ndim != 2 or x.size == 0:
+        raise ValueError(f"outcomes must be a non-empty array of shape (runs, locations), got "
+                         f"shape {x.shape}")
+    if x.dtype != bool:
+        raise ValueError(f"outcomes must be a bool array, got dtype {x.dtype}")
+    x = x.astype(float)
+    runs, locs = x.shape
+    p = float(x.mean())
+    n = runs * locs
+    if p * (1.0 - p) == 0.0:
+        n_eff = float(locs)
+    else:
+        row, col = x.mean(axis=1), x.mean(axis=0)
+        ms_r = locs * float(((row - p) ** 2).sum()) / (runs - 1) if runs > 1 else 0.0
+        ms_l = runs * float(((col - p) ** 2).sum()) / (locs - 1) if locs > 1 else 0.0
+        if runs > 1 and locs > 1:
+            resid = x - row[:, None] - col[None, :] + p
+            ms_e = float((resid**2).sum()) / ((runs - 1) * (locs - 1))
+        else:
+            ms_e = 0.0
+        v = (ms_r + ms_l - ms_e) / n
+        n_eff = float(n) if v <= 0.0 else float(np.clip(p * (1.0 - p) / v, 1.0, n))
+    z = 1.959963984540054
+    z2n = z * z / n_eff
+    centre = (p + 0.5 * z2n) / (1.0 + z2n)
+    half = z / (1.0 + z2n) * math.sqrt(p * (1.0 - p) / n_eff + z2n / (4.0 * n_eff))
+    return Rate(p, max(0.0, centre - half), min(1.0, centre + half))
+
+
 @dataclass(frozen=True)
 class StageSummary:
     """Rates of one tracker at one stage, over runs and locations.
@@ -200,6 +275,10 @@ class StageSummary:
         Number of (location, run) pairs.
     n_scored : int
         Number of non-occluded (location, run) pairs behind the agreements.
+    misses : int
+        Number of (location, run) pairs where the target was not chosen.
+    misses_at_crossovers : int
+        How many of those are at locations where one cup hides another.
     """
 
     p: tuple[Rate, ...]
@@ -209,6 +288,8 @@ class StageSummary:
     n_runs: int
     n_choices: int
     n_scored: int
+    misses: int = 0
+    misses_at_crossovers: int = 0
 
     def to_dict(self, labels: tuple[str, ...] = ("A", "B", "C")) -> dict:
         """The ``summary.json`` entry of one stage.
@@ -222,8 +303,10 @@ class StageSummary:
         -------
         dict
             ``p_A, p_B, p_C, correct, agree_egocentric, agree_allocentric``
-            (means over runs), ``n`` (runs), ``n_choices``, ``n_scored`` and
-            ``ci95`` (the same names mapped to ``[low, high]``).
+            (means over runs), ``n`` (runs), ``n_choices``, ``n_scored``,
+            ``ci95`` (the same names mapped to ``[low, high]``) and ``misses``
+            (``{"total", "at_crossovers", "elsewhere"}``: choices of another
+            cup than the target, and where).
         """
         if len(labels) != len(self.p):
             raise ValueError(f"labels must have {len(self.p)} entries, got {labels!r}")
@@ -236,6 +319,8 @@ class StageSummary:
         out: dict[str, Any] = {k: r.mean for k, r in rates.items()}
         out.update(n=self.n_runs, n_choices=self.n_choices, n_scored=self.n_scored)
         out["ci95"] = {k: [r.low, r.high] for k, r in rates.items()}
+        out["misses"] = {"total": self.misses, "at_crossovers": self.misses_at_crossovers,
+                         "elsewhere": self.misses - self.misses_at_crossovers}
         return out
 
 
@@ -266,9 +351,10 @@ def summarise_choices(
     cup :math:`j` was chosen, and the agreements are fractions of the
     non-occluded locations :math:`K`:
     :math:`e_r = |\\{k \\in K: c_{rk} = \\mathrm{ego}_k\\}|/|K|`, likewise
-    :math:`a_r` with the target. Every rate is then the mean over runs with the
-    95% interval of :func:`mean_interval`. As :math:`K` is the same in every
-    run, the mean equals the rate pooled over (location, run) pairs.
+    :math:`a_r` with the target. Every rate is then the mean over runs -- as
+    :math:`K` is the same in every run, the rate pooled over (location, run)
+    pairs -- with the 95% interval of :func:`rate_interval` on the table of
+    choices, which accounts for the spread over runs and over locations.
     """
     c = np.asarray(chosen)
     if c.ndim != 2 or c.size == 0 or not np.issubdtype(c.dtype, np.integer):
@@ -295,17 +381,18 @@ def summarise_choices(
     keep = ~occ
     if not keep.any():
         raise ValueError("occluded must leave at least one location to score, got all True")
-    p = tuple(mean_interval((c == j).mean(axis=1)) for j in range(m))
-    ego_rate = (c[:, keep] == ego[keep]).mean(axis=1)
-    allo_rate = (c[:, keep] == t).mean(axis=1)
+    p = tuple(rate_interval(c == j) for j in range(m))
+    missed = c != t
     return StageSummary(
         p=p,
         correct=p[t],
-        agree_egocentric=mean_interval(ego_rate),
-        agree_allocentric=mean_interval(allo_rate),
+        agree_egocentric=rate_interval(c[:, keep] == ego[keep]),
+        agree_allocentric=rate_interval(c[:, keep] == t),
         n_runs=runs,
         n_choices=runs * n,
         n_scored=runs * int(keep.sum()),
+        misses=int(missed.sum()),
+        misses_at_crossovers=int(missed[:, occ].sum()),
     )
 
 

@@ -5,6 +5,7 @@
 - :class:`EKFTracker` -- EKF dead reckoning of the cups in the base frame (``ekf``);
 - :class:`MPCTracker` -- the analytic model with an MPC gaze controller (``mpc``);
 - :class:`ServoTracker` -- the proportional-servo baseline (``servo``);
+- :class:`StillTracker` -- the null tracker: the head keeps still (``still``);
 - :func:`compare_forward` / :func:`compare_inverse` -- learned models against the
   analytic model and the MPC on the same states (``compare``).
 """
@@ -20,6 +21,7 @@ from mentaltrack.trackers.ekf import EKFState, EKFTracker
 from mentaltrack.trackers.learned import LearnedTracker
 from mentaltrack.trackers.mpc import MPCTracker, MPCTrackerState, match_cups, resect_state
 from mentaltrack.trackers.servo import ServoState, ServoTracker, integrate_joints, max_gaze_rate
+from mentaltrack.trackers.still import StillState, StillTracker
 
 __all__ = [
     "MentalTracker",
@@ -33,6 +35,8 @@ __all__ = [
     "resect_state",
     "ServoTracker",
     "ServoState",
+    "StillTracker",
+    "StillState",
     "integrate_joints",
     "max_gaze_rate",
     "ForwardComparison",
