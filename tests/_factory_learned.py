@@ -27,8 +27,8 @@ def trained_pairs() -> dict:
     dict of int to LearnedPair
     """
     model = ThreeCupsScene().robot_model()
-    teacher = DistalTeacher(forward_stop=StopRule(max_steps=8000),
-                            inverse_stop=StopRule(max_steps=4000))
+    teacher = DistalTeacher(forward_stop=StopRule(max_steps=8000, units="scaled"),
+                            inverse_stop=StopRule(max_steps=4000, units="scaled"))
     out = train_stages(model, [0], stages=(1, 2, 3), schedule="independent", teacher=teacher,
                        config=ExperienceConfig(n_episodes=8, n_steps=500))
     return {k: out.pairs[k][0] for k in (1, 2, 3)}

@@ -552,7 +552,7 @@ def test_run_experiment_rejects_bad_arguments_before_any_work(tmp_path):
 
 
 def test_library_tracker_names():
-    assert TRACKER_NAMES == ("learned", "ekf", "mpc")
+    assert TRACKER_NAMES == ("learned", "ekf", "mpc", "still")
     specs = tracker_specs()
     assert set(TRACKER_NAMES) <= set(specs) and specs["learned"].train is not None
     assert ExperimentConfig().trackers == TRACKER_NAMES

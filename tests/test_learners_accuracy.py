@@ -28,7 +28,8 @@ SCENE = ThreeCupsScene()
 MODEL = SCENE.robot_model()
 
 
-BUDGET = dict(forward_stop=StopRule(max_steps=15_000), inverse_stop=StopRule(max_steps=5_000))
+BUDGET = dict(forward_stop=StopRule(max_steps=15_000, units="scaled"),
+              inverse_stop=StopRule(max_steps=5_000, units="scaled"))
 
 
 @pytest.fixture(scope="module")

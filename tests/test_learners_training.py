@@ -35,8 +35,8 @@ TINY = ExperienceConfig(n_episodes=3, n_steps=120)
 
 
 def _teacher(**kw):
-    base = dict(forward_stop=StopRule(threshold=0.05, patience=5, max_steps=300),
-                inverse_stop=StopRule(threshold=2e-3, patience=5, max_steps=300),
+    base = dict(forward_stop=StopRule(threshold=0.05, patience=5, max_steps=300, units="scaled"),
+                inverse_stop=StopRule(threshold=2e-3, patience=5, max_steps=300, units="scaled"),
                 record_every=50)
     base.update(kw)
     return DistalTeacher(**base)
@@ -290,17 +290,40 @@ def test_performance_error_variant_trains():
         (dict(forward_stop=5), TypeError, "forward_stop"),
         (dict(progress="yes"), TypeError, "progress"),
         (dict(residual=1), TypeError, "residual"),
+        (dict(phases="alternating"), ValueError, "phases"),
+        (dict(babble_std=-0.1), ValueError, "babble_std"),
+        (dict(babble_tau=0.0), ValueError, "babble_tau"),
+        (dict(explore_std=math.inf), ValueError, "explore_std"),
+        (dict(replay=0), ValueError, "replay"),
+        (dict(range_gate=-1.0), ValueError, "range_gate"),
+        (dict(betas=(0.9,)), TypeError, "betas"),
     ],
 )
-def test_bad_hyperparameters_raise_naming_the_parameter(kwargs, exc, name):
+@pytest.mark.parametrize("loop", ["scripted", "online"])
+def test_bad_hyperparameters_raise_at_fit_naming_the_parameter(kwargs, exc, name, loop):
+    """scikit-learn's convention: __init__ stores, fit checks -- before any work."""
+    from mentaltrack.learners import World
+
+    teacher = DistalTeacher(**kwargs)  # stores, checks nothing
+    assert all(getattr(teacher, k) is v for k, v in kwargs.items())
+    data = (generate_experience(MODEL, 3, [0], TINY) if loop == "scripted"
+            else World(MODEL, 3, [0]))
     with pytest.raises(exc, match=name):
-        DistalTeacher(**kwargs)
+        teacher.fit(data)
+    assert not hasattr(teacher, "pairs_")
+
+
+def test_standardising_needs_recorded_experience():
+    from mentaltrack.learners import World
+
+    with pytest.raises(ValueError, match="scaling"):
+        DistalTeacher(scaling="standardize").fit(World(MODEL, 3, [0]))
 
 
 @pytest.mark.parametrize(
     "kwargs, name",
     [(dict(threshold=0.0), "threshold"), (dict(patience=0), "patience"),
-     (dict(max_steps=0), "max_steps")],
+     (dict(max_steps=0), "max_steps"), (dict(units="deg2"), "units")],
 )
 def test_bad_stop_rule_raises(kwargs, name):
     with pytest.raises(ValueError, match=name):
@@ -335,8 +358,9 @@ def test_get_and_set_params_roundtrip():
     assert t.set_params(hidden=11) is t and t.hidden == 11
     with pytest.raises(ValueError, match="no hyperparameter"):
         t.set_params(colour="red")
+    t.set_params(hidden=-2)  # stored as given; fit refuses it
     with pytest.raises(ValueError, match="hidden"):
-        t.set_params(hidden=-2)
+        t.fit(generate_experience(MODEL, 3, [0], TINY))
 
 
 def test_divergence_raises_instead_of_returning_nan():
@@ -357,7 +381,8 @@ def test_progress_bar_can_be_shown(capsys):
 def test_quick_presets_are_smaller_budgets():
     q, d = DistalTeacher.quick(), DistalTeacher()
     assert q.forward_stop.max_steps < StopRule().max_steps and q.inverse_stop.max_steps < 50_000
-    assert d.forward_stop is None and DistalTeacher.quick(hidden=7).hidden == 7
+    assert d.forward_stop == StopRule(units="scaled") and DistalTeacher.quick(hidden=7).hidden == 7
+    assert q.forward_stop.units == "scaled"  # the library's choices, a smaller budget
     e = ExperienceConfig.quick()
     assert e.n_episodes * e.n_steps < ExperienceConfig().n_episodes * ExperienceConfig().n_steps
     assert ExperienceConfig.quick(target=1).target == 1

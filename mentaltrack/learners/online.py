@@ -685,6 +685,10 @@ class OnlineState:
         Samples in the memory.
     robot_noise : numpy.ndarray
         This episode's exploration draws of the robot, (R, T, 2 + batch - 1).
+    step : int
+        World steps taken so far (the robot's own count).
+    episode_step : int
+        Steps since the current episode began.
     wall_time : float
         Seconds spent advancing this state so far.
     """
@@ -710,6 +714,8 @@ class OnlineState:
     memory: np.ndarray | None
     memory_size: np.ndarray
     robot_noise: np.ndarray
+    step: int
+    episode_step: int
     wall_time: float
 
     @property
@@ -717,10 +723,6 @@ class OnlineState:
         """Whether every run has finished both networks' training."""
         return not bool(self.active.any())
 
-    @property
-    def world_step(self) -> int:
-        """World steps done."""
-        return int(self.world.step)
 
 
 class OnlineLearning:
@@ -846,7 +848,7 @@ class OnlineLearning:
             curve_sum=tuple(np.zeros((R, b)) for b in blocks),
             curve_n=tuple(np.zeros((R, b), np.int64) for b in blocks),
             identity=np.zeros((R, 2)), memory=memory, memory_size=np.zeros(R, np.int64),
-            robot_noise=self._robot_noise(0), wall_time=0.0,
+            robot_noise=self._robot_noise(0), step=0, episode_step=0, wall_time=0.0,
         )
 
     # ---------------------------------------------------------------- the loop
@@ -906,10 +908,10 @@ class OnlineLearning:
         book = _Book(s, (h.forward_stop, h.inverse_stop), h.record_every)
         memory = None if s.memory is None else s.memory.copy()
         mem_size, noise = s.memory_size.copy(), s.robot_noise
+        step, t = s.step, s.episode_step  # the robot's own clock: steps, steps in the episode
         rows: list[tuple] = []
         taken = 0
         while book.active.any() and (limit is None or taken < limit):
-            t = ws.step - ws.episode.start
             u_m = sensed.efference_copy                     # zeros when carried
             y0, vis0, gaze = frame.bearing, frame.visible, joints[:, 0] + joints[:, 1]
             x_i = k.inverse_inputs(y0, u_m)
@@ -955,21 +957,21 @@ class OnlineLearning:
             if not (np.isfinite(wf).all() and np.isfinite(wi).all()):
                 bad = np.flatnonzero(~(np.isfinite(wf).all(axis=1) & np.isfinite(wi).all(axis=1)))
                 raise FloatingPointError(f"online learning: the weights of run(s) {bad.tolist()} "
-                                         f"became non-finite at world step {ws.step}; lower the "
+                                         f"became non-finite at step {step + 1}; lower the "
                                          "learning rates")
             if record:
-                rows.append((ws.step - 1, y0, vis0, u_m, u_v, u_inverse,
+                rows.append((step, y0, vis0, u_m, u_v, u_inverse,
                              np.where(babbling, "babble", "still" if still else "inverse"),
                              sensed.restart is not None))
 
             # the next step starts from this frame, or from a new episode's labelled one
+            step, t, taken = step + 1, t + 1, taken + 1
             if sensed.restart is not None:
-                frame, joints = sensed.restart, sensed.restart_joints
+                frame, joints, t = sensed.restart, sensed.restart_joints, 0
                 rest = joints[:, 0] + joints[:, 1]
-                noise = self._robot_noise(ws.step)
+                noise = self._robot_noise(step)
             else:
                 frame, joints = frame1, sensed.joints
-            taken += 1
 
         out = OnlineState(
             world=ws, sensed=sensed, frame=frame, joints=joints, rest=rest, forward_weights=wf,
@@ -977,7 +979,7 @@ class OnlineLearning:
             active=book.active, steps=book.steps, updates=book.updates, count=book.count,
             converged=book.converged, last_errors=tuple(book.last),
             curve_sum=tuple(book.c_sum), curve_n=tuple(book.c_n), identity=book.identity,
-            memory=memory, memory_size=mem_size, robot_noise=noise,
+            memory=memory, memory_size=mem_size, robot_noise=noise, step=step, episode_step=t,
             wall_time=s.wall_time + time.perf_counter() - t_start,
         )
         return out, (_stream(rows, self.world.n_runs, world.n_cups) if record else None)

@@ -200,25 +200,25 @@ def rate_interval(outcomes: Any) -> Rate:
 
     Notes
     -----
-    A rate here is the mean of an :math:`R \times L` table of binary choices
+    A rate here is the mean of an :math:`R \\times L` table of binary choices
     :math:`x_{rl}` (runs, locations). Both margins vary: runs are seeds, and
     the 20 locations are a sample of the circle. With the two-way random
-    model :math:`x_{rl} = \mu + a_r + b_l + e_{rl}`, the variance of the
-    table's mean is :math:`\sigma_a^2/R + \sigma_b^2/L + \sigma_e^2/(RL)`,
+    model :math:`x_{rl} = \\mu + a_r + b_l + e_{rl}`, the variance of the
+    table's mean is :math:`\\sigma_a^2/R + \\sigma_b^2/L + \\sigma_e^2/(RL)`,
     estimated without bias from the mean squares of the two-way analysis of
     variance (rows, columns, residual) as
 
-    .. math::  \hat V = \frac{MS_R + MS_L - MS_E}{R L},
+    .. math::  \\hat V = \\frac{MS_R + MS_L - MS_E}{R L},
 
     which gives the effective number of independent choices :math:`n_{eff} =
-    \hat p(1 - \hat p)/\hat V`, kept in :math:`[1, RL]` (the design effect
-    :math:`RL/n_{eff} \ge 1`). The interval is Wilson's score interval for
-    :math:`\hat p` with :math:`n_{eff}` choices, so it stays inside [0, 1]
+    \\hat p(1 - \\hat p)/\\hat V`, kept in :math:`[1, RL]` (the design effect
+    :math:`RL/n_{eff} \\ge 1`). The interval is Wilson's score interval for
+    :math:`\\hat p` with :math:`n_{eff}` choices, so it stays inside [0, 1]
     and has non-zero width whatever the data. With independent choices
-    :math:`n_{eff} \approx RL`; when every run makes the same choices,
-    :math:`\hat V = \hat p(1-\hat p)/(L-1)` and the locations are the
+    :math:`n_{eff} \\approx RL`; when every run makes the same choices,
+    :math:`\\hat V = \\hat p(1-\\hat p)/(L-1)` and the locations are the
     independent units (:math:`n_{eff} = L - 1`); when every choice is the
-    same (:math:`\hat p \in \{0, 1\}`) the spread cannot be estimated and
+    same (:math:`\\hat p \\in \\{0, 1\\}`) the spread cannot be estimated and
     :math:`n_{eff} = L` (runs that all agree count as one). This replaces
     the Student-t interval over runs (:func:`mean_interval`), which has zero
     width when every run gives the same rate, though each rate rests on 20
