@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from mentaltrack.dynamics import wrap_angle
 from mentaltrack.learners.networks import Layout, NetworkSpec, Scaling
 
 __all__ = ["ForwardModel", "InverseModel"]
@@ -157,12 +158,15 @@ class ForwardModel(nn.Module):
         Returns
         -------
         torch.Tensor, shape (..., m)
-            ``y_hat``, rad (not wrapped, so that it stays differentiable).
+            ``y_hat``, rad, wrapped to ``[-pi, pi)`` as
+            :meth:`LearnedPair.predict_bearings` wraps it (the wrap's
+            derivative is 1 everywhere but at the jump, so it stays
+            differentiable).
         """
         x = torch.cat([y_prev, u_m, u_v.unsqueeze(-1)], dim=-1)
         o = self.core((x - self.input_offset) / self.input_scale)
         base = y_prev if self.spec.residual else 0.0
-        return base + self.output_offset + self.output_scale * o
+        return wrap_angle(base + self.output_offset + self.output_scale * o)
 
     def flat_weights(self, grads: bool = False) -> np.ndarray:
         """The weights (or their gradients) in the trainer's flat layout.

@@ -246,6 +246,8 @@ class Episode:
         Cups not hidden by a nearer cup (and inside the vertical field of view).
     locomotion : numpy.ndarray, shape (R, T, 2)
         The locomotion commands ``(v, omega)``.
+    executed : numpy.ndarray, shape (R, T, 2)
+        The locomotion executed: the commands plus the actuation noise.
     noise : numpy.ndarray, shape (R, T + 1, 3 m)
         Standard normal draws of the camera's bearing, range and elevation noise.
     self_produced : numpy.ndarray of bool, shape (R,)
@@ -265,6 +267,7 @@ class Episode:
     elevations: np.ndarray
     unhidden: np.ndarray
     locomotion: np.ndarray
+    executed: np.ndarray
     noise: np.ndarray
     self_produced: np.ndarray
     body_share: np.ndarray
@@ -515,7 +518,8 @@ class World:
         return Episode(
             start=step, base=base, bearing0=bearing0, ranges=y[..., m : 2 * m],
             elevations=y[..., 2 * m :], unhidden=self._wide.visible(x),
-            locomotion=locomotion, noise=noise, self_produced=draw < p_self, body_share=share,
+            locomotion=locomotion, executed=executed, noise=noise, self_produced=draw < p_self,
+            body_share=share,
             gaze_limit=gaze_limits(share, p), joints=np.stack([np.full(R, turret), pan], axis=-1),
         )
 
@@ -1024,11 +1028,12 @@ class OnlineLearning:
 
         phases = []
         for j in (0, 1):
-            with np.errstate(invalid="ignore", divide="ignore"):
-                curve = np.where(state.curve_n[j] > 0,
-                                 state.curve_sum[j] / np.maximum(state.curve_n[j], 1), np.nan)
-                final = np.nanmean(np.where(np.isfinite(state.last_errors[j]),
-                                            state.last_errors[j], np.nan), axis=1)
+            curve = np.where(state.curve_n[j] > 0,
+                             state.curve_sum[j] / np.maximum(state.curve_n[j], 1), np.nan)
+            seen = np.isfinite(state.last_errors[j])
+            n = seen.sum(axis=1)
+            final = np.where(n > 0, np.where(seen, state.last_errors[j], 0.0).sum(axis=1)
+                             / np.maximum(n, 1), np.nan)
             phases.append(PhaseResult(_ro(state.steps[:, j]), _ro(state.converged[:, j]),
                                       _ro(final), _ro(curve), int(self.h.record_every),
                                       float(state.wall_time)))
