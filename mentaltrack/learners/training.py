@@ -577,6 +577,20 @@ class DistalTeacher:
             return f"<pre>{html.escape(repr(self))}</pre>"
         return estimator_html_repr(self)
 
+    def __sklearn_tags__(self) -> Any:
+        """scikit-learn's estimator tags (imported only when scikit-learn asks for them).
+
+        Returns
+        -------
+        sklearn.utils.Tags
+            No target (the robot's experience is its own teacher), no
+            scikit-learn input validation (fit takes a World or an Experience).
+        """
+        from sklearn.utils import Tags, TargetTags
+
+        return Tags(estimator_type=None, target_tags=TargetTags(required=False),
+                    no_validation=True)
+
     def __sklearn_is_fitted__(self) -> bool:
         """Whether :meth:`fit` has run (for ``sklearn.utils.validation.check_is_fitted``)."""
         return hasattr(self, "pairs_")
