@@ -2,7 +2,7 @@
 
 The choice rule is checked against the protocol's own ``argmin |view|`` and
 against invariances (a rotation error of the belief cancels on a landmark);
-the rates against direct counting; the interval against scipy.stats' t
+the rates against direct counting; the t interval against scipy.stats' t
 distribution (a second implementation).
 """
 
@@ -18,7 +18,13 @@ from hypothesis.extra import numpy as hnp
 
 from mentaltrack.dynamics import stage
 from mentaltrack.tasks import ThreeCupsScene, mental_tracking_trip
-from mentaltrack.tasks.scoring import Rate, choose, mean_interval, summarise_choices
+from mentaltrack.tasks.scoring import (
+    Rate,
+    choose,
+    mean_interval,
+    rate_interval,
+    summarise_choices,
+)
 from mentaltrack.trackers.servo import ServoTracker
 
 
@@ -203,3 +209,85 @@ def test_summary_equals_pooled_rates_and_ignores_run_order(chosen, ego, occ, tar
 def test_summary_rejects_bad_input(args, match):
     with pytest.raises(ValueError, match=match):
         summarise_choices(*args)
+
+
+# ------------------------------------------------- rate_interval (issue 9, item 5)
+Z = 1.959963984540054
+
+
+def _wilson(p, n):
+    c = (p + Z * Z / (2 * n)) / (1 + Z * Z / n)
+    h = Z / (1 + Z * Z / n) * math.sqrt(p * (1 - p) / n + Z * Z / (4 * n * n))
+    return c - h, c + h
+
+
+def test_rate_interval_is_not_a_point_when_every_run_agrees():
+    """Ten runs with the same 7 of 20: the t interval over runs is a point; this is not."""
+    one = np.zeros(20, bool)
+    one[[0, 3, 5, 8, 11, 14, 17]] = True
+    table = np.tile(one, (10, 1))
+    assert mean_interval(table.mean(axis=1)) == Rate(0.35, 0.35, 0.35)  # the old lie
+    r = rate_interval(table)
+    assert r.mean == pytest.approx(0.35)
+    # every run agrees: the locations are the independent units, n_eff = L - 1
+    assert (r.low, r.high) == pytest.approx(_wilson(0.35, 19))
+    assert r.high - r.low > 0.3
+
+
+def test_rate_interval_of_all_equal_choices_counts_the_locations():
+    r = rate_interval(np.ones((10, 14), bool))
+    assert r.high == 1.0 and r.low == pytest.approx(14 / (14 + Z * Z))
+    r0 = rate_interval(np.zeros((10, 14), bool))
+    assert r0.low == 0.0 and r0.high == pytest.approx(1 - 14 / (14 + Z * Z))
+
+
+def test_rate_interval_of_independent_choices_is_wilsons_on_all_of_them():
+    """No run or location effect: the variance components give n_eff close to R L."""
+    rng = np.random.default_rng(5)
+    x = rng.random((40, 50)) < 0.3
+    r = rate_interval(x)
+    lo, hi = _wilson(x.mean(), x.size)
+    assert r.low == pytest.approx(lo, abs=0.01) and r.high == pytest.approx(hi, abs=0.01)
+
+
+def _coverage(interval, sd_run, sd_loc, sims=300, runs=10, locs=20, mu=-0.6, seed=0):
+    rng = np.random.default_rng(seed)
+    expit = lambda z: 1 / (1 + np.exp(-z))  # noqa: E731
+    big = rng.standard_normal((2, 400_000))
+    truth = expit(mu + sd_run * big[0] + sd_loc * big[1]).mean()
+    hits = 0
+    for _ in range(sims):
+        a = sd_run * rng.standard_normal((runs, 1))
+        b = sd_loc * rng.standard_normal((1, locs))
+        x = rng.random((runs, locs)) < expit(mu + a + b)
+        r = interval(x)
+        hits += r.low <= truth <= r.high
+    return hits / sims
+
+
+@pytest.mark.parametrize("sd_run, sd_loc", [(0.0, 0.0), (1.0, 0.0), (0.0, 1.5), (1.0, 1.0)])
+def test_rate_interval_covers_the_rate_of_new_runs_at_new_locations(sd_run, sd_loc):
+    """Two-way random model (runs and locations both sampled): nominal 95% coverage."""
+    assert _coverage(rate_interval, sd_run, sd_loc) >= 0.9
+
+
+def test_the_t_interval_over_runs_misses_the_spread_of_the_locations():
+    """Why the interval changed: with locations that differ, the old one undercovers."""
+    old = lambda x: mean_interval(x.mean(axis=1))  # noqa: E731
+    assert _coverage(old, 0.0, 3.0) < 0.6 < 0.9 <= _coverage(rate_interval, 0.0, 3.0)
+
+
+@pytest.mark.parametrize("bad, err", [(np.zeros(5, bool), ValueError),
+                                      (np.zeros((0, 3), bool), ValueError),
+                                      (np.zeros((2, 3)), ValueError)])
+def test_rate_interval_rejects_bad_input(bad, err):
+    with pytest.raises(err, match="outcomes"):
+        rate_interval(bad)
+
+
+def test_summary_counts_the_misses_and_where_they_are():
+    chosen = np.array([[0, 1, 2, 0], [1, 0, 0, 0]])
+    occ = np.array([False, False, True, False])
+    s = summarise_choices(chosen, 0, np.array([0, 1, 1, 2]), occ)
+    assert (s.misses, s.misses_at_crossovers) == (3, 1)
+    assert s.to_dict()["misses"] == {"total": 3, "at_crossovers": 1, "elsewhere": 2}

@@ -251,7 +251,9 @@ def rate_interval(outcomes: Any) -> Rate:
     z2n = z * z / n_eff
     centre = (p + 0.5 * z2n) / (1.0 + z2n)
     half = z / (1.0 + z2n) * math.sqrt(p * (1.0 - p) / n_eff + z2n / (4.0 * n_eff))
-    return Rate(p, max(0.0, centre - half), min(1.0, centre + half))
+    low = 0.0 if p == 0.0 else max(0.0, centre - half)
+    high = 1.0 if p == 1.0 else min(1.0, centre + half)
+    return Rate(p, low, high)
 
 
 @dataclass(frozen=True)
