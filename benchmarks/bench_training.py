@@ -1,30 +1,37 @@
-"""Benchmark: the full training protocol against a plain per-run PyTorch loop.
+"""Benchmark: the training protocol, online and scripted, against batched or plain PyTorch.
 
-The protocol: 3 stages x ``--runs`` seeds (default 10), both networks, the
-paper's stop rule with its 50 000-step budget, default experience and
-hyperparameters, the stages trained independently (all 30 runs in one batched
-computation per process). Measured in this run:
+``--learning online`` (default): the protocol of ``mentaltrack reproduce`` --
+3 stages x ``--runs`` seeds (default 10), the staged curriculum (stage 2 from
+stage 1, stage 3 from stage 2), the ``"paper"`` preset's online loop (the
+robot learns from its own behaviour, one sample a step, the stop rule in rad²
+with its 50 000-step budget), the runs split over ``--n-jobs`` processes.
+Measured in this run:
 
 ``protocol``
-    wall time of :func:`mentaltrack.learners.train_stages` (experience
-    generation included), split into experience and training, and the steps
-    each network took (the forward model uses its whole budget: with camera
-    noise its one-step error cannot reach 0.0005; the inverse model meets the
-    criterion after a few thousand steps);
+    wall time of :func:`mentaltrack.learners.train_stages`, and the steps
+    each network took (median, range, runs that met the criterion);
 ``baseline``
-    the same training written plainly: one ``nn.Module`` (the library's
-    ``ForwardModel``/``InverseModel``) and one ``torch.optim.SGD`` per run,
-    one run at a time, minibatch of the same size, single-threaded PyTorch;
-    timed for ``--baseline-steps`` steps of each network on one run and scaled
-    to the steps the protocol took.
+    the same online loop written with batched PyTorch autograd (``torch.bmm``
+    over the runs, ``loss.backward()``, SGD; the world, the association and
+    the gaze commands unchanged): the fair baseline. It and the library's
+    loop are timed on the same batch (one job's runs) for
+    ``--baseline-steps`` steps of each phase; the ratio is of their times per
+    step.
 
-Targets on 2 cores: the protocol in at most 10 s, and at least 50x faster
-than the plain loop. ``--downstream`` then runs the three-cups test of every
-trained (stage, seed) and prints the numbers the experiment's claims use
-(egocentric agreement in stages 1-2, target rate in stage 3); ``--schedule``
-picks how the stages are trained (``independent``, ``curriculum``, ``both``).
+Targets on 2 cores: the protocol in at most 10 s, and faster per step than
+the batched-autograd loop.
 
-Run as ``python benchmarks/bench_training.py [--runs N] [--n-jobs J] [--downstream]``.
+``--learning scripted``: the library's offline loop on experience recorded
+beforehand (the ``"library"`` preset: every forward model runs its whole
+budget), against a plain per-run ``nn.Module`` + ``optim.SGD`` loop; targets
+10 s and 50x.
+
+``--downstream`` then runs the three-cups test of every trained (stage, seed)
+and prints the numbers the experiment's claims use (egocentric agreement in
+stages 1-2, target rate in stage 3).
+
+Run as ``python benchmarks/bench_training.py [--learning online|scripted] [--runs N]
+[--n-jobs J] [--downstream]``.
 """
 
 from __future__ import annotations
@@ -42,11 +49,19 @@ except ImportError:  # run from a source checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mentaltrack.dynamics import stage
-from mentaltrack.learners import DistalTeacher, ExperienceConfig, generate_experience, train_stages
+from mentaltrack.learners import (
+    DistalTeacher,
+    ExperienceConfig,
+    OnlineExperience,
+    World,
+    generate_experience,
+    train_stages,
+)
 from mentaltrack.tasks import ThreeCupsScene
 
 TARGET_SECONDS = 10.0
 TARGET_RATIO = 50.0
+TARGET_ONLINE_RATIO = 1.0
 
 
 def _baseline_step_times(n_steps: int) -> tuple[float, float]:
@@ -107,6 +122,151 @@ def _baseline_step_times(n_steps: int) -> tuple[float, float]:
     return t_fwd, t_inv
 
 
+def _torch_loop_step_time(teacher, world, n_steps: int) -> tuple[float, float]:
+    """Seconds per step of the online loop with batched torch autograd networks, and ours.
+
+    The same world, association, gaze commands and stop-free SGD as
+    :class:`~mentaltrack.learners.OnlineLearning` with the paper's preset
+    (plain networks, one sample a step, the performance error), for
+    ``n_steps`` steps of phase 1 (forward model) then ``n_steps`` of phase 2
+    (inverse model); only the networks' arithmetic differs: ``torch.bmm``
+    over the runs, ``loss.backward()``, in-place SGD. Returns
+    ``(torch seconds per step, NumPy seconds per step)``, the NumPy loop timed
+    on the same batch for the same steps.
+    """
+    import torch
+
+    from mentaltrack.learners import OnlineLearning, StopRule
+    from mentaltrack.sensors import LabelledObservation, associate
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        # ours: forward phase then inverse phase, n_steps each (no early stop)
+        fixed = DistalTeacher(**teacher.get_params()).set_params(
+            forward_stop=StopRule(threshold=1e-30, max_steps=n_steps),
+            inverse_stop=StopRule(threshold=1e-30, max_steps=n_steps))
+        loop = OnlineLearning(fixed, world)
+        start = loop.start()
+        t0 = time.perf_counter()
+        loop.advance(start)
+        t_numpy = (time.perf_counter() - t0) / (2 * n_steps)
+
+        h, sc, spec = loop.h, loop.scaling, loop.spec
+        m, R, tg = world.n_cups, world.n_runs, h.target
+        dt = torch.float64
+        lay_f, lay_i = spec.forward_layout, spec.inverse_layout
+
+        def params(layout, flat):
+            w1, wo = layout.views(flat)
+            return (torch.tensor(w1.copy(), dtype=dt, requires_grad=True),
+                    torch.tensor(wo.copy(), dtype=dt, requires_grad=True))
+
+        def net(p, x):  # x (R, 1, I + 1) with a column of ones
+            a = torch.tanh(torch.bmm(x, p[0]))
+            ones = torch.ones(a.shape[:-1] + (1,), dtype=dt)
+            return torch.bmm(torch.cat([a, ones], dim=-1), p[1])
+
+        pf, pi = params(lay_f, start.forward_weights), params(lay_i, start.inverse_weights)
+        in_scale, out_scale = sc.input_scale, sc.output_scale
+        ws, sensed = world.start()
+        frame, joints = sensed.restart, sensed.restart_joints
+        rest = joints.sum(axis=-1)
+        noise = loop._robot_noise(0)
+        t_ep = 0
+        t0 = time.perf_counter()
+        for step in range(2 * n_steps):
+            phase1 = step < n_steps
+            y0, vis0, gaze = frame.bearing, frame.visible, joints.sum(axis=-1)
+            x_np = np.ones((R, 1, m + 3))
+            x_np[:, 0, :m] = y0 / in_scale[:m]
+            x_np[:, 0, m : m + 2] = sensed.efference_copy / in_scale[m : m + 2]
+            x_i = torch.from_numpy(x_np)
+            o_i = net(pi, x_i)
+            u_inv = o_i.detach().numpy()[:, 0, 0] * in_scale[-1]
+            u_v = (((rest - gaze) / h.babble_tau + h.babble_std * noise[:, t_ep, 0]) if phase1
+                   else u_inv + h.explore_std * noise[:, t_ep, 1])
+            u_v = np.clip(u_v, -sensed.gaze_limit, sensed.gaze_limit)
+            ws, sensed = world.step(ws, u_v)
+            turned = sensed.joints.sum(axis=-1) - gaze
+            frame1 = associate(sensed.detections, LabelledObservation(
+                y0 + turned[:, None], frame.range, frame.elevation, vis0), range_gate=h.range_gate)
+            y1, vis1 = frame1.bearing, frame1.visible
+            if phase1:  # forward model on the cups seen at both frames
+                x_f = torch.from_numpy(np.concatenate(
+                    [x_np[..., : m + 2], (u_v / in_scale[-1])[:, None, None],
+                     np.ones((R, 1, 1))], axis=-1))
+                mask = torch.from_numpy((vis0 & vis1)[:, None, :].astype(float))
+                target = torch.from_numpy((y1 / out_scale)[:, None, :])
+                n = mask.sum(dim=(1, 2)).clamp(min=1.0)
+                err = (((net(pf, x_f) - target) * mask) ** 2).sum(dim=(1, 2)) / n
+                err.sum().backward()
+                float(err.detach().max())  # the stop rule reads every step's error
+                with torch.no_grad():
+                    for p in pf:
+                        p -= h.forward_lr * p.grad
+                        p.grad = None
+            else:  # inverse model: the world's error carried by the forward model's J
+                x_f = torch.cat([x_i[..., : m + 2], o_i, x_i[..., m + 2 :]], dim=-1)
+                o_t = net(tuple(p.detach() for p in pf), x_f)[..., tg]
+                seen = torch.from_numpy((vis0[:, tg] & vis1[:, tg]).astype(float))
+                e = torch.from_numpy((y1[:, tg] - h.desired_bearing) / out_scale[tg])
+                (2.0 * (e * seen)[:, None] * o_t).sum().backward()
+                float(((e * seen) ** 2).max())
+                with torch.no_grad():
+                    for p in pi:
+                        p -= h.inverse_lr * p.grad
+                        p.grad = None
+            t_ep += 1
+            if sensed.restart is not None:
+                frame, joints, t_ep = sensed.restart, sensed.restart_joints, 0
+                rest = joints.sum(axis=-1)
+                noise = loop._robot_noise(step + 1)
+            else:
+                frame, joints = frame1, sensed.joints
+        t_torch = (time.perf_counter() - t0) / (2 * n_steps)
+    finally:
+        torch.set_num_threads(threads)
+    return t_torch, t_numpy
+
+
+def _online(args: argparse.Namespace) -> int:
+    import json
+
+    model = ThreeCupsScene().robot_model()
+    teacher = DistalTeacher.preset("paper", **json.loads(args.teacher))
+    config = OnlineExperience(**json.loads(args.experience))
+    t0 = time.perf_counter()
+    tr = train_stages(model, list(range(args.runs)), stages=(1, 2, 3), schedule="curriculum",
+                      teacher=teacher, config=config, n_jobs=args.n_jobs)
+    wall = time.perf_counter() - t0
+    print(f"protocol (online, paper preset, curriculum): 3 stages x {args.runs} runs, stop rule "
+          f"0.0005 rad² x 50 / 50 000 steps, n_jobs={args.n_jobs}")
+    print(f"  wall time {wall:6.2f} s  (training {tr.training_time:.2f} s summed over jobs; CPU "
+          f"time of the busiest job {tr.cpu_time:.2f} s)")
+    for k in tr.stages:
+        res = tr.results[k]
+        f, v = res.forward.steps, res.inverse.steps
+        print(f"  stage {k}: forward steps median {np.median(f):.0f} ({f.min()}-{f.max()}, "
+              f"criterion met {res.forward.converged.sum()}/{args.runs}), inverse steps median "
+              f"{np.median(v):.0f} ({v.min()}-{v.max()}, met {res.inverse.converged.sum()}/"
+              f"{args.runs})")
+    per_job = -(-args.runs // args.n_jobs)
+    world = World(model, stage(3), list(range(per_job)), config)
+    t_torch, t_numpy = _torch_loop_step_time(teacher, world, args.baseline_steps)
+    ratio = t_torch / t_numpy
+    print(f"baseline (the same online loop, batched torch autograd, {per_job} runs, "
+          f"{args.baseline_steps} steps of each phase): {t_torch * 1e6:.0f} us/step; "
+          f"the library's loop on the same batch and steps: {t_numpy * 1e6:.0f} us/step")
+    print(f"speed-up per step (batched autograd / library): {ratio:5.2f}x")
+    ok_t, ok_r = wall <= TARGET_SECONDS, ratio >= TARGET_ONLINE_RATIO
+    print(f"target: protocol <= {TARGET_SECONDS:.0f} s: {'met' if ok_t else 'NOT met'}; "
+          f"faster than batched autograd: {'met' if ok_r else 'NOT met'}")
+    if args.downstream:
+        _downstream(tr, "online, curriculum")
+    return 0
+
+
 def _downstream(training, label: str) -> None:
     from mentaltrack.tasks.protocol import mental_tracking_trip
     from mentaltrack.trackers import LearnedTracker
@@ -136,10 +296,12 @@ def _downstream(training, label: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--learning", default="online", choices=("online", "scripted"))
     parser.add_argument("--runs", type=int, default=10, help="seeds per stage")
     parser.add_argument("--n-jobs", type=int, default=2, help="processes (the target: 2 cores)")
-    parser.add_argument("--baseline-steps", type=int, default=300,
-                        help="steps of the plain loop timed per network")
+    parser.add_argument("--baseline-steps", type=int, default=None,
+                        help="steps of the baseline timed per network (default: 300 scripted, "
+                        "1000 online)")
     parser.add_argument("--schedule", default="independent",
                         choices=("independent", "curriculum", "both"))
     parser.add_argument("--downstream", action="store_true",
@@ -147,9 +309,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--teacher", default="{}",
                         help="JSON of DistalTeacher hyperparameters to change (default none)")
     parser.add_argument("--experience", default="{}",
-                        help="JSON of ExperienceConfig fields to change (default none)")
+                        help="JSON of ExperienceConfig (scripted) or OnlineExperience (online) "
+                        "fields to change (default none)")
     args = parser.parse_args(argv)
     import json
+
+    if args.baseline_steps is None:
+        args.baseline_steps = 1000 if args.learning == "online" else 300
+    if args.learning == "online":
+        return _online(args)
 
     teacher = DistalTeacher(**json.loads(args.teacher))
     config = ExperienceConfig(**json.loads(args.experience))

@@ -18,6 +18,11 @@ Each (stage, seed) draws its experience and its training streams from
 ``derived_seed(seed, 100 + stage)``, so a run's networks do not depend on which
 other runs are trained, nor on ``n_jobs`` (runs split over processes with
 joblib).
+
+``learning="online"`` trains each stage in a
+:class:`~mentaltrack.learners.online.World` instead (the robot learns from
+its own behaviour); ``learning="scripted"`` (default) on experience generated
+beforehand.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from mentaltrack.learners.experience import (
     generate_experience,
 )
 from mentaltrack.learners.models import LearnedPair
+from mentaltrack.learners.online import OnlineExperience, World
 from mentaltrack.learners.training import DistalTeacher, PhaseResult, TrainingResult
 from mentaltrack.sensors import Camera, Odometry
 
@@ -81,7 +87,8 @@ class StageTraining:
     results : dict of int to TrainingResult
         Training facts per stage (arrays over the seeds).
     experience_time : float
-        Seconds spent generating experience (summed over jobs).
+        Seconds spent generating experience (summed over jobs; online, the
+        world's simulation is part of training).
     training_time : float
         Seconds spent training (summed over jobs).
     wall_time : float
@@ -111,8 +118,17 @@ class StageTraining:
         return np.stack([self.results[k].steps for k in self.stages])
 
 
+def _data(model: RobotModel, abilities: Any, seeds: list, config: Any, camera: Camera | None,
+          odometry: Odometry | None) -> Any:
+    """The experience of a batch: a World to act in (online) or recorded (scripted)."""
+    if isinstance(config, OnlineExperience):
+        return World(model, abilities, seeds, config, camera=camera, odometry=odometry)
+    return generate_experience(model, abilities, seeds, config, camera=camera,
+                               odometry=odometry)
+
+
 def _chunk_train(model: RobotModel, seeds: tuple, stages: tuple[int, ...], schedule: str,
-                 teacher: DistalTeacher, config: ExperienceConfig, camera: Camera | None,
+                 teacher: DistalTeacher, config: Any, camera: Camera | None,
                  odometry: Odometry | None, body_share: float) -> tuple:
     c0 = time.process_time()
     pairs: dict[int, tuple[LearnedPair, ...]] = {}
@@ -121,9 +137,8 @@ def _chunk_train(model: RobotModel, seeds: tuple, stages: tuple[int, ...], sched
     if schedule == "independent":
         runs = [(k, s) for k in stages for s in seeds]
         t0 = time.perf_counter()
-        exp = generate_experience(
-            model, [stage(k, body_share=body_share) for k, _ in runs],
-            [stage_seed(s, k) for k, s in runs], config, camera=camera, odometry=odometry)
+        exp = _data(model, [stage(k, body_share=body_share) for k, _ in runs],
+                    [stage_seed(s, k) for k, s in runs], config, camera, odometry)
         t_exp += time.perf_counter() - t0
         teacher.fit(exp)
         t_fit += teacher.fit_time_
@@ -136,9 +151,8 @@ def _chunk_train(model: RobotModel, seeds: tuple, stages: tuple[int, ...], sched
     prev: tuple[LearnedPair, ...] | None = None
     for k in stages:
         t0 = time.perf_counter()
-        exp = generate_experience(model, stage(k, body_share=body_share),
-                                  [stage_seed(s, k) for s in seeds], config,
-                                  camera=camera, odometry=odometry)
+        exp = _data(model, stage(k, body_share=body_share), [stage_seed(s, k) for s in seeds],
+                    config, camera, odometry)
         t_exp += time.perf_counter() - t0
         teacher.fit(exp, init=prev if schedule == "curriculum" else None)
         t_fit += teacher.fit_time_
@@ -163,7 +177,7 @@ def train_stages(
     stages: Sequence[int] = (1, 2, 3),
     schedule: str = "curriculum",
     teacher: DistalTeacher | None = None,
-    config: ExperienceConfig | None = None,
+    config: ExperienceConfig | OnlineExperience | None = None,
     camera: Camera | None = None,
     odometry: Odometry | None = None,
     body_share: float = 0.5,
@@ -185,8 +199,11 @@ def train_stages(
     teacher : DistalTeacher, optional
         Hyperparameters (default ``DistalTeacher()``); copies of it are
         fitted, it is left unchanged.
-    config : ExperienceConfig, optional
-        Experience of every stage (default ``ExperienceConfig()``).
+    config : ExperienceConfig or OnlineExperience, optional
+        Experience of every stage: recorded beforehand (an ``ExperienceConfig``,
+        default ``ExperienceConfig()``: the scripted loop) or met online (an
+        ``OnlineExperience``: each stage learns in a
+        :class:`~mentaltrack.learners.online.World`).
     camera : Camera, optional
         Camera of the experience (default ``Camera(model)``).
     odometry : Odometry, optional
@@ -220,8 +237,9 @@ def train_stages(
     if not isinstance(teacher, DistalTeacher):
         raise TypeError(f"teacher must be a DistalTeacher, got {type(teacher).__name__}")
     config = ExperienceConfig() if config is None else config
-    if not isinstance(config, ExperienceConfig):
-        raise TypeError(f"config must be an ExperienceConfig, got {type(config).__name__}")
+    if not isinstance(config, (ExperienceConfig, OnlineExperience)):
+        raise TypeError(f"config must be an ExperienceConfig or an OnlineExperience, got "
+                        f"{type(config).__name__}")
     check_interval("body_share", body_share, 0.0, 1.0, closed=(True, True))
     n_jobs = check_int("n_jobs", n_jobs, minimum=1)
     n_jobs = min(n_jobs, len(ss))

@@ -674,11 +674,12 @@ class OnlineState:
         Consecutive learning steps below the stop rule's threshold.
     converged : numpy.ndarray of bool, shape (R, 2)
         Whether each network met its stop rule before its budget.
-    last_errors : tuple of numpy.ndarray
-        Each network's last ``patience`` step errors, (R, patience), rad².
-    curve_sum, curve_n : tuple of numpy.ndarray
+    last_errors : numpy.ndarray, shape (R, 2, P)
+        Each network's last ``patience`` step errors (NaN where none yet, and
+        beyond a network's own patience), rad²; ``P`` the larger patience.
+    curve_sum, curve_n : numpy.ndarray, shape (R, 2, n_blocks)
         Per network, sums and counts of step errors per block of
-        ``record_every`` steps, (R, n_blocks).
+        ``record_every`` steps.
     identity : numpy.ndarray, shape (R, 2)
         Sum and count of the squared one-step change of the cups seen, rad²
         (the error of predicting no change).
@@ -711,9 +712,9 @@ class OnlineState:
     updates: np.ndarray
     count: np.ndarray
     converged: np.ndarray
-    last_errors: tuple
-    curve_sum: tuple
-    curve_n: tuple
+    last_errors: np.ndarray
+    curve_sum: np.ndarray
+    curve_n: np.ndarray
     identity: np.ndarray
     memory: np.ndarray | None
     memory_size: np.ndarray
@@ -847,10 +848,10 @@ class OnlineLearning:
             active=np.stack([np.ones(R, bool), np.full(R, not sequential)], axis=-1),
             steps=np.zeros((R, 2), np.int64), updates=np.zeros((R, 2), np.int64),
             count=np.zeros((R, 2), np.int64), converged=np.zeros((R, 2), bool),
-            last_errors=(np.full((R, h.forward_stop.patience), np.nan),
-                         np.full((R, h.inverse_stop.patience), np.nan)),
-            curve_sum=tuple(np.zeros((R, b)) for b in blocks),
-            curve_n=tuple(np.zeros((R, b), np.int64) for b in blocks),
+            last_errors=np.full((R, 2, max(h.forward_stop.patience, h.inverse_stop.patience)),
+                                np.nan),
+            curve_sum=np.zeros((R, 2, max(blocks))), curve_n=np.zeros((R, 2, max(blocks)),
+                                                                      np.int64),
             identity=np.zeros((R, 2)), memory=memory, memory_size=np.zeros(R, np.int64),
             robot_noise=self._robot_noise(0), step=0, episode_step=0, wall_time=0.0,
         )
@@ -981,8 +982,8 @@ class OnlineLearning:
             world=ws, sensed=sensed, frame=frame, joints=joints, rest=rest, forward_weights=wf,
             inverse_weights=wi, forward_moments=mom_f, inverse_moments=mom_i,
             active=book.active, steps=book.steps, updates=book.updates, count=book.count,
-            converged=book.converged, last_errors=tuple(book.last),
-            curve_sum=tuple(book.c_sum), curve_n=tuple(book.c_n), identity=book.identity,
+            converged=book.converged, last_errors=book.last, curve_sum=book.c_sum,
+            curve_n=book.c_n, identity=book.identity,
             memory=memory, memory_size=mem_size, robot_noise=noise, step=step, episode_step=t,
             wall_time=s.wall_time + time.perf_counter() - t_start,
         )
@@ -1027,13 +1028,15 @@ class OnlineLearning:
         from mentaltrack.learners.training import PhaseResult, TrainingResult
 
         phases = []
-        for j in (0, 1):
-            curve = np.where(state.curve_n[j] > 0,
-                             state.curve_sum[j] / np.maximum(state.curve_n[j], 1), np.nan)
-            seen = np.isfinite(state.last_errors[j])
+        for j, rule in enumerate((self.h.forward_stop, self.h.inverse_stop)):
+            blocks = -(-rule.max_steps // self.h.record_every)
+            c_n, c_sum = state.curve_n[:, j, :blocks], state.curve_sum[:, j, :blocks]
+            curve = np.where(c_n > 0, c_sum / np.maximum(c_n, 1), np.nan)
+            last = state.last_errors[:, j, : rule.patience]
+            seen = np.isfinite(last)
             n = seen.sum(axis=1)
-            final = np.where(n > 0, np.where(seen, state.last_errors[j], 0.0).sum(axis=1)
-                             / np.maximum(n, 1), np.nan)
+            final = np.where(n > 0, np.where(seen, last, 0.0).sum(axis=1) / np.maximum(n, 1),
+                             np.nan)
             phases.append(PhaseResult(_ro(state.steps[:, j]), _ro(state.converged[:, j]),
                                       _ro(final), _ro(curve), int(self.h.record_every),
                                       float(state.wall_time)))
@@ -1203,44 +1206,50 @@ class _Kernels:
 
 
 class _Book:
-    """The stop rules' counters and the error curves of a batch (copies of a state's)."""
+    """The stop rules' counters and the error curves of a batch (copies of a state's).
+
+    Both networks are book-kept at once: arrays of shape (R, 2) (forward,
+    inverse), (R, 2, P) for the last errors and (R, 2, n_blocks) for the curves.
+    """
 
     def __init__(self, s: OnlineState, rules: tuple, record_every: int) -> None:
-        self.rules, self.record_every = rules, record_every
+        self.record_every = record_every
+        self.threshold = np.array([r.threshold for r in rules])
+        self.patience = np.array([r.patience for r in rules])
+        self.max_steps = np.array([r.max_steps for r in rules])
+        self.rad2 = np.array([r.units == "rad2" for r in rules])
         self.active, self.steps, self.updates = s.active.copy(), s.steps.copy(), s.updates.copy()
         self.count, self.converged = s.count.copy(), s.converged.copy()
         self.identity = s.identity.copy()
-        self.last = [a.copy() for a in s.last_errors]
-        self.c_sum, self.c_n = [a.copy() for a in s.curve_sum], [a.copy() for a in s.curve_n]
+        self.last, self.c_sum, self.c_n = (s.last_errors.copy(), s.curve_sum.copy(),
+                                           s.curve_n.copy())
+        self.rows = np.arange(len(self.active))[:, None]
+        self.nets = np.arange(2)[None, :]
 
     def record_step(self, fwd: _Step, inv: _Step, sample: np.ndarray, sequential: bool) -> None:
         """Count this step's errors; stop the networks that met their rule or their budget."""
-        runs = np.arange(len(self.active))
-        was = self.active.copy()
-        for j, (step, rule) in enumerate(zip((fwd, inv), self.rules, strict=True)):
-            on = was[:, j]
-            if not on.any():
-                continue
-            learn = step.learn & on
-            e = step.error if rule.units == "rad2" else step.scaled
-            blk = np.minimum(self.steps[:, j] // self.record_every, self.c_sum[j].shape[1] - 1)
-            self.c_sum[j][runs, blk] += np.where(learn, step.error, 0.0)
-            self.c_n[j][runs, blk] += learn
-            at = self.updates[:, j] % rule.patience
-            self.last[j][runs, at] = np.where(learn, step.error, self.last[j][runs, at])
-            self.count[:, j] = np.where(learn, np.where(e < rule.threshold,
-                                                        self.count[:, j] + 1, 0),
-                                        self.count[:, j])
-            self.updates[:, j] += learn
-            self.steps[:, j] += on
-            met = on & (self.count[:, j] >= rule.patience)
-            self.converged[:, j] |= met
-            self.active[:, j] = on & ~met & (self.steps[:, j] < rule.max_steps)
-            if j == 0 and fwd.identity is not None:
-                self.identity[:, 0] += np.where(learn, fwd.identity, 0.0)
-                self.identity[:, 1] += learn
+        on = self.active.copy()
+        learn = np.stack([fwd.learn, inv.learn], axis=-1) & on
+        error = np.stack([fwd.error, inv.error], axis=-1)
+        judged = np.where(self.rad2, error, np.stack([fwd.scaled, inv.scaled], axis=-1))
+        rows, nets = self.rows, self.nets
+        blk = np.minimum(self.steps // self.record_every, self.c_sum.shape[2] - 1)
+        self.c_sum[rows, nets, blk] += np.where(learn, error, 0.0)
+        self.c_n[rows, nets, blk] += learn
+        at = self.updates % self.patience
+        self.last[rows, nets, at] = np.where(learn, error, self.last[rows, nets, at])
+        self.count = np.where(learn, np.where(judged < self.threshold, self.count + 1, 0),
+                              self.count)
+        self.updates = self.updates + learn
+        self.steps = self.steps + on
+        met = on & (self.count >= self.patience)
+        self.converged = self.converged | met
+        self.active = on & ~met & (self.steps < self.max_steps)
+        if fwd.identity is not None:
+            self.identity = self.identity + np.stack(
+                [np.where(learn[:, 0], fwd.identity, 0.0), learn[:, 0]], axis=-1)
         if sequential:  # the inverse model's training starts when the forward model's ends
-            self.active[:, 1] |= was[:, 0] & ~self.active[:, 0]
+            self.active[:, 1] |= on[:, 0] & ~self.active[:, 0]
 
 
 def _learning_rates(base: float, schedule: str, steps: np.ndarray, max_steps: int) -> np.ndarray:
