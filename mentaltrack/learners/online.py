@@ -768,9 +768,6 @@ class OnlineLearning:
         if not isinstance(world, World):
             raise TypeError(f"world must be a World, got {type(world).__name__}")
         h = teacher._resolve(world.n_cups, world.config.target, online=True)
-        if h.batch_size > 1 and h.replay < h.batch_size:
-            raise ValueError(f"replay must hold at least batch_size = {h.batch_size} samples "
-                             f"online, got {h.replay}")
         self.teacher, self.world, self.h = teacher, world, h
         self.spec = h.spec
         p = world.model.params

@@ -668,6 +668,11 @@ class DistalTeacher:
             raise TypeError(f"progress must be a bool, got {self.progress!r}")
         range_gate = None if self.range_gate is None else check_positive("range_gate",
                                                                          self.range_gate)
+        batch_size = check_int("batch_size", self.batch_size, minimum=1)
+        replay = check_int("replay", self.replay, minimum=1)
+        if online and batch_size > 1 and replay < batch_size:
+            raise ValueError(f"replay must hold at least batch_size = {batch_size} samples "
+                             f"online, got {replay}")
         return _Resolved(
             spec=spec, scaling=scaling, optimizer=self.optimizer,
             forward_lr=check_positive("forward_lr", self.forward_lr),
@@ -675,7 +680,7 @@ class DistalTeacher:
             lr_schedule=self.lr_schedule,
             momentum=check_interval("momentum", self.momentum, 0.0, 1.0, closed=(True, False)),
             betas=(b1, b2), eps=check_positive("eps", self.eps),
-            batch_size=check_int("batch_size", self.batch_size, minimum=1),
+            batch_size=batch_size,
             forward_stop=self.forward_stop, inverse_stop=self.inverse_stop,
             distal_error=self.distal_error,
             warm_start=check_interval("warm_start", self.warm_start, 0.0, 1.0,
@@ -687,7 +692,7 @@ class DistalTeacher:
             babble_std=check_nonnegative("babble_std", self.babble_std),
             babble_tau=check_positive("babble_tau", self.babble_tau),
             explore_std=check_nonnegative("explore_std", self.explore_std),
-            replay=check_int("replay", self.replay, minimum=1), range_gate=range_gate,
+            replay=replay, range_gate=range_gate,
         )
 
     # ---------------------------------------------------------------- fit

@@ -249,6 +249,7 @@ def _learned_train(ctx: TrainContext) -> list[Trained]:
             "learning": cfg.learning,
             "preset": cfg.preset,
             "stop_units": [teacher.forward_stop.units, teacher.inverse_stop.units],
+            "stop_rules": [teacher.forward_stop.to_dict(), teacher.inverse_stop.to_dict()],
         }
         if ref is not None:
             info.update(identity_error=float(ref["identity"][i]),

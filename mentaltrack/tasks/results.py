@@ -101,7 +101,8 @@ class ExperimentResult:
             ``inverse_steps`` (``{"median", "min", "max"}`` over runs of the
             steps each network trained in that stage), ``forward_converged``
             and ``inverse_converged`` (runs that met the stop rule before the
-            budget), ``runs``, the stop rules' ``units``, and -- online --
+            budget), ``runs``, the stop rules' ``units`` and ``stop_rules``
+            (threshold, patience, budget), and -- online --
             ``reference_errors`` (``identity``, the median error of predicting
             no change, and ``noise_floor``, the camera noise of two frames,
             rad², beside the rule's 0.0005) and ``forward_error`` (the median
@@ -188,6 +189,8 @@ def _training_block(records: Sequence[RunRecord]) -> dict:
             }
             if "stop_units" in infos[0]:
                 block["units"] = list(infos[0]["stop_units"])
+            if "stop_rules" in infos[0]:
+                block["stop_rules"] = [dict(r) for r in infos[0]["stop_rules"]]
             if all("identity_error" in i for i in infos):
                 block["reference_errors"] = {
                     "identity": float(np.median([i["identity_error"] for i in infos])),
