@@ -103,7 +103,7 @@ def render(summaries: dict[str, dict]) -> str:
     n_loc = len(scene["locations"])
     n_keep = n_loc - sum(scene["occluded"])
     ego_rate = d["egocentric_rate_geometry"]
-    trackers = list(d["trackers"])
+    trackers = [t for t in cfg["trackers"] if t in d["trackers"]]  # the config's order
     claims = _claims(d)
     lines = [
         BEGIN,
@@ -183,9 +183,14 @@ def render(summaries: dict[str, dict]) -> str:
                 f"{met} of {tr[0]['runs']} runs of stages 1, 2 and 3, after a median of {med} "
                 f"steps. Predicting no change errs by {ident:.1e} rad² and the camera's noise "
                 f"alone by {floor:.1e} rad², so the criterion asks for real learning; but at the "
-                f"stop the forward model still errs by up to {fe:.1e} rad² a step "
-                f"({math.degrees(math.sqrt(fe)):.2f}° rms, median over runs), and the test trip "
-                f"runs it {trip} steps without vision.")
+                f"stop the forward model still errs by {fe:.1e} rad² a step "
+                f"({math.degrees(math.sqrt(fe)):.2f}° rms; the median over runs, in the stage "
+                f"where it is largest), and the test trip runs it {trip} steps without vision.")
+        lines.append(
+            "The default is the paper's model learning as the paper's robot does -- online, "
+            "from its own behaviour -- and stopped by the paper's rule in the paper's units; it "
+            "is not trained past that rule to make the figures look like the paper's, and the "
+            "library's other choices are measured beside it (below).")
         miss = st[2]["misses"]
         lines.append(
             f"Of its {miss['total']} stage-3 misses, {miss['at_crossovers']} are at the "
@@ -212,7 +217,7 @@ def render(summaries: dict[str, dict]) -> str:
         "stage, of the steps the forward model trained; met: runs (of "
         f"{3 * cfg['runs']}) whose forward model met its stop rule before the budget.",
         "",
-        f"The budget: {budget} steps per network and stage.",
+        f"The budget: {budget:,} steps per network and stage.".replace(",", " "),
         "",
         "| preset | learning | stage 1 egocentric | stage 2 egocentric | stage 3 correct | "
         "forward steps (stages 1, 2, 3) | met | seconds |",
