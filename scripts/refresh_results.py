@@ -120,7 +120,8 @@ def render(summaries: dict[str, dict]) -> str:
         "the design effect of the runs x locations table: "
         "`mentaltrack.tasks.scoring.rate_interval`).",
         "",
-        "| tracker | stage 1 correct / egocentric | stage 2 correct / egocentric | stage 3 correct |",
+        "| tracker | stage 1 correct / egocentric | stage 2 correct / egocentric "
+        "| stage 3 correct |",
         "|---|---|---|---|",
     ]
     for name in trackers:

@@ -25,8 +25,7 @@ from mentaltrack.learners import (
     StopRule,
     World,
 )
-from mentaltrack.learners.online import _Kernels
-from mentaltrack.sensors import Camera, LabelledObservation
+from mentaltrack.sensors import Camera
 from mentaltrack.tasks import ThreeCupsScene
 
 SCENE = ThreeCupsScene()

@@ -44,7 +44,8 @@ def test_training_changes_go_on_top_of_the_preset():
                            training={"teacher": {"forward_stop": {"max_steps": 100}}})
     teacher, exp = _learned_setup(cfg)
     assert teacher.forward_stop == StopRule(max_steps=100, units="scaled")  # library's units kept
-    assert teacher.residual and teacher.batch_size == 32 and type(exp).__name__ == "ExperienceConfig"
+    assert teacher.residual and teacher.batch_size == 32
+    assert type(exp).__name__ == "ExperienceConfig"
     assert ExperimentConfig.quick().training == QUICK_ONLINE_TRAINING
     assert ExperimentConfig.quick(learning="scripted").training == QUICK_TRAINING
 

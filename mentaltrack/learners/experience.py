@@ -216,17 +216,7 @@ class ExperienceConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "n_episodes", check_int("n_episodes", self.n_episodes, minimum=1))
         object.__setattr__(self, "n_steps", check_int("n_steps", self.n_steps, minimum=2))
-        try:
-            lo, hi = (float(v) for v in self.radius_range)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(
-                f"radius_range must be a pair (low, high) of floats, got {self.radius_range!r}"
-            ) from exc
-        check_positive("radius_range[0]", lo)
-        check_finite_scalar("radius_range[1]", hi)
-        if hi < lo:
-            raise ValueError(f"radius_range must satisfy low <= high, got {self.radius_range!r}")
-        object.__setattr__(self, "radius_range", (lo, hi))
+        object.__setattr__(self, "radius_range", check_radius_range(self.radius_range))
         object.__setattr__(self, "speed_std", check_nonnegative("speed_std", self.speed_std))
         object.__setattr__(self, "speed_tau", check_positive("speed_tau", self.speed_tau))
         object.__setattr__(self, "explore_std", check_nonnegative("explore_std", self.explore_std))
@@ -270,6 +260,30 @@ class ExperienceConfig:
             "servo_gain": self.servo_gain,
             "target": self.target,
         }
+
+
+def check_radius_range(value: Any) -> tuple[float, float]:
+    """``(low, high)`` radii of the circles driven round the cups, checked: ``0 < low <= high``.
+
+    Parameters
+    ----------
+    value : pair of float
+        The radii, m.
+
+    Returns
+    -------
+    tuple of float
+    """
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"radius_range must be a pair (low, high) of floats, got {value!r}"
+                        ) from exc
+    check_positive("radius_range[0]", lo)
+    check_finite_scalar("radius_range[1]", hi)
+    if hi < lo:
+        raise ValueError(f"radius_range must satisfy low <= high, got {value!r}")
+    return lo, hi
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:

@@ -66,9 +66,8 @@ from typing import Any
 
 import numpy as np
 
-from mentaltrack.dynamics import TURRET, Abilities, RobotModel, base_displacement, wrap_angle
+from mentaltrack.dynamics import TURRET, RobotModel, base_displacement, wrap_angle
 from mentaltrack.dynamics._validation import (
-    check_finite_scalar,
     check_int,
     check_nonnegative,
     check_positive,
@@ -77,6 +76,7 @@ from mentaltrack.learners import _fused
 from mentaltrack.learners.experience import (
     _as_abilities,
     as_seed_sequences,
+    check_radius_range,
     derived_seed,
     gaze_limits,
 )
@@ -155,17 +155,7 @@ class OnlineExperience:
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         set_("episode_steps", check_int("episode_steps", self.episode_steps, minimum=2))
-        try:
-            lo, hi = (float(v) for v in self.radius_range)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(
-                f"radius_range must be a pair (low, high) of floats, got {self.radius_range!r}"
-            ) from exc
-        check_positive("radius_range[0]", lo)
-        check_finite_scalar("radius_range[1]", hi)
-        if hi < lo:
-            raise ValueError(f"radius_range must satisfy low <= high, got {self.radius_range!r}")
-        set_("radius_range", (lo, hi))
+        set_("radius_range", check_radius_range(self.radius_range))
         set_("speed_std", check_nonnegative("speed_std", self.speed_std))
         set_("speed_tau", check_positive("speed_tau", self.speed_tau))
         if self.gaze not in GAZE_CONDITIONS:
@@ -1086,7 +1076,7 @@ class _Kernels:
         self.lay_f, self.lay_i, self.act = spec.forward_layout, spec.inverse_layout, \
             spec.activation
         self.runs = np.arange(n_runs)
-        m, tg = self.m, self.tg
+        tg = self.tg
         self.in_off, self.in_scale = scaling.input_offset, scaling.input_scale
         self.out_off, self.out_scale = scaling.output_offset, scaling.output_scale
         self.u_off, self.u_scale = self.in_off[-1], self.in_scale[-1]

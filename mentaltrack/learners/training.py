@@ -64,9 +64,8 @@ predicted performance error, the stop rule in scaled units).
 
 from __future__ import annotations
 
-import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 

@@ -21,7 +21,7 @@ from mentaltrack.trackers.ekf import EKFState, EKFTracker
 from mentaltrack.trackers.learned import LearnedTracker
 from mentaltrack.trackers.mpc import MPCTracker, MPCTrackerState, match_cups, resect_state
 from mentaltrack.trackers.servo import ServoState, ServoTracker, integrate_joints, max_gaze_rate
-from mentaltrack.trackers.still import StillState, StillTracker
+from mentaltrack.trackers.still import StillTracker
 
 __all__ = [
     "MentalTracker",
@@ -36,7 +36,6 @@ __all__ = [
     "ServoTracker",
     "ServoState",
     "StillTracker",
-    "StillState",
     "integrate_joints",
     "max_gaze_rate",
     "ForwardComparison",

@@ -19,36 +19,12 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.dynamics import Abilities
-from mentaltrack.dynamics._validation import check_array, check_int, frozen_array
+from mentaltrack.dynamics._validation import check_array, check_int
 from mentaltrack.sensors import LabelledObservation, check_observation
 from mentaltrack.trackers.base import TrackerStep
+from mentaltrack.trackers.learned import LearnedTrackerState
 
-__all__ = ["StillTracker", "StillState"]
-
-
-@dataclass(frozen=True, eq=False)
-class StillState:
-    """Memory of a :class:`StillTracker` (immutable): the first frame's bearings.
-
-    Parameters
-    ----------
-    belief : numpy.ndarray, shape (m,)
-        Believed bearing of every cup, rad, positive to the right (slot order
-        = cup identity); the first frame's, for ever.
-    target : int
-        Slot of the target cup.
-    """
-
-    belief: np.ndarray
-    target: int
-
-    def __post_init__(self) -> None:
-        b = check_array("belief", self.belief, ndim=1)
-        t = check_int("target", self.target, minimum=0)
-        if t >= b.shape[0]:
-            raise ValueError(f"target must be < the number of cups {b.shape[0]}, got {t}")
-        object.__setattr__(self, "belief", frozen_array(b))
-        object.__setattr__(self, "target", t)
+__all__ = ["StillTracker"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,7 +55,8 @@ class StillTracker:
         if not isinstance(self.name, str) or not self.name:
             raise TypeError(f"name must be a non-empty str, got {self.name!r}")
 
-    def reset(self, observation: LabelledObservation, joints: Any, target: int) -> StillState:
+    def reset(self, observation: LabelledObservation, joints: Any, target: int
+              ) -> LearnedTrackerState:
         """Start from the labelled first frame.
 
         Parameters
@@ -93,8 +70,9 @@ class StillTracker:
 
         Returns
         -------
-        StillState
-            Belief = the frame's bearings.
+        LearnedTrackerState
+            Belief = the frame's bearings (the same belief-and-target state as
+            the learned tracker's).
         """
         if not isinstance(observation, LabelledObservation):
             raise TypeError(f"observation must be a LabelledObservation, got "
@@ -104,15 +82,15 @@ class StillTracker:
         t = check_int("target", target, minimum=0)
         if t >= obs.n_cups:
             raise ValueError(f"target must be < the number of cups {obs.n_cups}, got {t}")
-        return StillState(obs.bearing, t)
+        return LearnedTrackerState(obs.bearing, t)
 
-    def step(self, state: StillState, efference_copy: np.ndarray | None,
+    def step(self, state: LearnedTrackerState, efference_copy: np.ndarray | None,
              observation: LabelledObservation | None) -> TrackerStep:
         """One step: keep the head still, believe what was seen at the start.
 
         Parameters
         ----------
-        state : StillState
+        state : LearnedTrackerState
             From :meth:`reset` or the previous step.
         efference_copy : numpy.ndarray of shape (2,), or None
             Locomotion about to be executed (checked, not used).
@@ -124,8 +102,8 @@ class StillTracker:
         TrackerStep
             ``gaze_rate`` 0, ``joint_rates`` ``(0, 0)``, ``belief`` unchanged.
         """
-        if not isinstance(state, StillState):
-            raise TypeError(f"state must be a StillState, got {type(state).__name__}")
+        if not isinstance(state, LearnedTrackerState):
+            raise TypeError(f"state must be a LearnedTrackerState, got {type(state).__name__}")
         if efference_copy is not None:
             check_array("efference_copy", efference_copy, last=(2,), ndim=1)
         if observation is not None:
