@@ -386,3 +386,20 @@ def test_quick_presets_are_smaller_budgets():
     e = ExperienceConfig.quick()
     assert e.n_episodes * e.n_steps < ExperienceConfig().n_episodes * ExperienceConfig().n_steps
     assert ExperienceConfig.quick(target=1).target == 1
+
+
+def test_the_paper_preset_on_recorded_experience_batches_bit_for_bit_too():
+    """The scripted loop with the paper's choices (SGD, one sample, the performance error)."""
+    def paper():
+        return DistalTeacher.preset("paper", forward_stop=StopRule(max_steps=4000),
+                                    inverse_stop=StopRule(max_steps=1000))
+
+    abilities = [stage(1), stage(3), stage(3)]
+    exp = generate_experience(MODEL, abilities, [0, 1, 2], TINY)
+    full = paper().fit(exp)
+    assert full.result_.forward.converged.any()  # the rad² criterion can be met here
+    for r in (0, 2):
+        alone = paper().fit(generate_experience(MODEL, abilities[r], [r], TINY))
+        assert np.array_equal(alone.forward_weights_[0], full.forward_weights_[r])
+        assert np.array_equal(alone.inverse_weights_[0], full.inverse_weights_[r])
+        assert np.array_equal(alone.result_.steps[0], full.result_.steps[r])
