@@ -630,11 +630,14 @@ def test_summary_and_choices_follow_the_documented_format(tmp_path):
 TINY = {"teacher": {"forward_stop": {"max_steps": 150}, "inverse_stop": {"max_steps": 80},
                     "record_every": 50},
         "experience": {"n_episodes": 1, "n_steps": 150}}
+TINY_ONLINE = {"teacher": TINY["teacher"], "experience": {"episode_steps": 150}}
 
 
-def test_learned_tracker_batches_and_cache_do_not_change_a_run(tmp_path):
+@pytest.mark.parametrize("learning", ["online", "scripted"])
+def test_learned_tracker_batches_and_cache_do_not_change_a_run(tmp_path, learning):
     pytest.importorskip("mentaltrack.trackers.learned")
-    cfg = small(runs=8, trackers=("learned",), stages=(1, 3), training=TINY)
+    cfg = small(runs=8, trackers=("learned",), stages=(1, 3), learning=learning,
+                training=TINY if learning == "scripted" else TINY_ONLINE)
     one = run_experiment(cfg, tmp_path / "a", n_jobs=1)  # one batch of 8
     two = run_experiment(cfg, tmp_path / "b", n_jobs=2, backend="threading")  # two of 4
     assert [r.to_json() for r in one.records] == [r.to_json() for r in two.records]
@@ -657,12 +660,17 @@ def test_learned_tracker_batches_and_cache_do_not_change_a_run(tmp_path):
         ({"nope": {}}, ValueError, "training must have only the keys"),
         ({"teacher": {"hidden": 0}}, ValueError, "hidden"),
         ({"teacher": {"colour": 1}}, TypeError, "training has a bad entry"),
-        ({"experience": {"n_steps": 1}}, ValueError, "n_steps"),
+        ({"experience": {"episode_steps": 1}}, ValueError, "episode_steps"),
+        ({"experience": {"n_steps": 1}}, TypeError, "training has a bad entry"),  # online
+        ({"experience": {"n_steps": 1}, "scripted": True}, ValueError, "n_steps"),
     ],
 )
 def test_learned_training_entries_are_checked_before_any_work(tmp_path, training, err, match):
     pytest.importorskip("mentaltrack.trackers.learned")
     out = tmp_path / "never"
+    training = dict(training)
+    learning = "scripted" if training.pop("scripted", False) else "online"
     with pytest.raises(err, match=match):
-        run_experiment(small(trackers=("ekf", "learned"), training=training), out)
+        run_experiment(small(trackers=("ekf", "learned"), training=training,
+                             learning=learning), out)
     assert not out.exists()
