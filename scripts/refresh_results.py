@@ -187,16 +187,16 @@ def render(summaries: dict[str, dict]) -> str:
                 f"stop the forward model still errs by {fe:.1e} rad² a step "
                 f"({math.degrees(math.sqrt(fe)):.2f}° rms; the median over runs, in the stage "
                 f"where it is largest), and the test trip runs it {trip} steps without vision.")
-        lines.append(
-            "The default is the paper's model learning as the paper's robot does -- online, "
-            "from its own behaviour -- and stopped by the paper's rule in the paper's units; it "
-            "is not trained past that rule to make the figures look like the paper's, and the "
-            "library's other choices are measured beside it (below).")
         miss = st[2]["misses"]
         lines.append(
             f"Of its {miss['total']} stage-3 misses, {miss['at_crossovers']} are at the "
             f"crossovers (where one cup hides another) and {miss['elsewhere']} elsewhere "
             "(drift).")
+        lines.append(
+            "The default is the paper's model learning as the paper's robot does -- online, "
+            "from its own behaviour -- and stopped by the paper's rule in the paper's units; it "
+            "is not trained past that rule to make the figures look like the paper's, and the "
+            "library's other choices are measured beside it (below).")
         lines.append("")
 
     # the learning loops and presets
