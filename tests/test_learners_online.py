@@ -417,3 +417,8 @@ def test_the_paper_preset_meets_the_criterion_in_rad2(k):
     assert res.forward.converged.sum() >= 8, res.forward.steps
     assert (res.forward.steps[res.forward.converged] < 50_000).all()
     assert (res.forward.final_error[res.forward.converged] < 5e-4).all()
+
+
+def test_online_learning_shows_its_progress(capsys):
+    _paper(progress=True, forward_stop=StopRule(max_steps=300)).fit(World(MODEL, 1, [0], SHORT))
+    assert "online learning" in capsys.readouterr().err

@@ -903,7 +903,16 @@ class OnlineLearning:
         step, t = s.step, s.episode_step  # the robot's own clock: steps, steps in the episode
         rows: list[tuple] = []
         taken = 0
+        bar = None
+        if h.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=limit if limit is not None else int(book.max_steps.sum()),
+                       desc="online learning", unit="step", leave=False)
         while book.active.any() and (limit is None or taken < limit):
+            if bar is not None and taken % 256 == 0:
+                bar.update(taken - bar.n)
+                bar.set_postfix(learning=int(book.active.any(axis=1).sum()))
             u_m = sensed.efference_copy                     # zeros when carried
             y0, vis0, gaze = frame.bearing, frame.visible, joints[:, 0] + joints[:, 1]
             x_i = k.inverse_inputs(y0, u_m)
@@ -965,6 +974,8 @@ class OnlineLearning:
             else:
                 frame, joints = frame1, sensed.joints
 
+        if bar is not None:
+            bar.close()
         out = OnlineState(
             world=ws, sensed=sensed, frame=frame, joints=joints, rest=rest, forward_weights=wf,
             inverse_weights=wi, forward_moments=mom_f, inverse_moments=mom_i,

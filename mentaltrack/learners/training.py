@@ -352,7 +352,8 @@ class DistalTeacher:
     record_every : int
         Steps per point of the loss curves.
     progress : bool
-        Show a tqdm progress bar per phase on stderr (scripted loop).
+        Show a tqdm progress bar on stderr (per phase in the scripted loop,
+        over world steps online).
     phases : {"sequential", "concurrent"}
         Online: the paper's two phases (forward model under gaze babbling,
         then the inverse model through the frozen forward model), or both
