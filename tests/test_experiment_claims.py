@@ -63,3 +63,12 @@ def test_learned_tracker_reproduces_the_paper_with_the_librarys_scripted_loop():
                                           preset="library"))
     claims = paper_claims(res.summary_dict())
     assert all(c.ok for c in claims), [c for c in claims if not c.ok]
+    # and it is the library's loop of before online learning, choice for choice
+    from pathlib import Path
+
+    lines = (Path(__file__).parent / "data" / "learned_choices_before_online.txt").read_text()
+    before = {(int(k), int(r)): c for k, r, c in
+              (ln.split() for ln in lines.splitlines() if not ln.startswith("#"))}
+    assert len(before) == 30
+    for (k, r), chosen in before.items():
+        assert "".join(map(str, res.record("learned", k, r).chosen)) == chosen, (k, r)

@@ -954,7 +954,7 @@ class OnlineLearning:
             # 5. the optimiser steps, then the stop rules
             wf, mom_f = k.update(0, wf, fwd, mom_f, book)
             wi, mom_i = k.update(1, wi, inv, mom_i, book)
-            book.record_step(fwd, inv, sample, sequential)
+            book.record_step(fwd, inv, sequential)
             if not (np.isfinite(wf).all() and np.isfinite(wi).all()):
                 bad = np.flatnonzero(~(np.isfinite(wf).all(axis=1) & np.isfinite(wi).all(axis=1)))
                 raise FloatingPointError(f"online learning: the weights of run(s) {bad.tolist()} "
@@ -1224,7 +1224,7 @@ class _Book:
         self.rows = np.arange(len(self.active))[:, None]
         self.nets = np.arange(2)[None, :]
 
-    def record_step(self, fwd: _Step, inv: _Step, sample: np.ndarray, sequential: bool) -> None:
+    def record_step(self, fwd: _Step, inv: _Step, sequential: bool) -> None:
         """Count this step's errors; stop the networks that met their rule or their budget."""
         on = self.active.copy()
         learn = np.stack([fwd.learn, inv.learn], axis=-1) & on
