@@ -280,8 +280,7 @@ entry("ExperienceConfig", _dc("mentaltrack.learners.ExperienceConfig"), lambda: 
        "target": "int0", "radius_range": "limits"},
       optional=("n_episodes", "n_steps", "speed_std", "speed_tau", "explore_std",
                 "servo_gain", "target", "radius_range"),
-      owners={("servo_gain", "zero"): LEARNERS, ("radius_range", "bools"): LEARNERS,
-              ("radius_range", "strs"): LEARNERS})
+      )
 entry("DistalTeacher", _dc("mentaltrack.learners.DistalTeacher"), lambda: {},
       {"hidden": "int1", "inverse_hidden": "int1", "batch_size": "int1",
        "activation": "str_choice", "optimizer": "str_choice", "distal_error": "str_choice",
@@ -735,7 +734,7 @@ def _ekf_huge():
         raise AssertionError("an infinite covariance came back with ok=True")
 
 
-@special("DistalTeacher-huge-batch", ValueError, "batch_size", LEARNERS)
+@special("DistalTeacher-huge-batch", ValueError, "batch_size")
 def _batch():
     from mentaltrack.learners import DistalTeacher, ExperienceConfig, generate_experience
 

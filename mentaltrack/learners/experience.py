@@ -81,7 +81,7 @@ from mentaltrack.dynamics._validation import (
 from mentaltrack.sensors import Camera, Odometry
 
 __all__ = ["ExperienceConfig", "Experience", "generate_experience", "as_seed_sequences",
-           "derived_seed"]
+           "derived_seed", "gaze_limits"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -216,17 +216,7 @@ class ExperienceConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "n_episodes", check_int("n_episodes", self.n_episodes, minimum=1))
         object.__setattr__(self, "n_steps", check_int("n_steps", self.n_steps, minimum=2))
-        try:
-            lo, hi = (float(v) for v in self.radius_range)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(
-                f"radius_range must be a pair (low, high) of floats, got {self.radius_range!r}"
-            ) from exc
-        check_positive("radius_range[0]", lo)
-        check_finite_scalar("radius_range[1]", hi)
-        if hi < lo:
-            raise ValueError(f"radius_range must satisfy low <= high, got {self.radius_range!r}")
-        object.__setattr__(self, "radius_range", (lo, hi))
+        object.__setattr__(self, "radius_range", check_radius_range(self.radius_range))
         object.__setattr__(self, "speed_std", check_nonnegative("speed_std", self.speed_std))
         object.__setattr__(self, "speed_tau", check_positive("speed_tau", self.speed_tau))
         object.__setattr__(self, "explore_std", check_nonnegative("explore_std", self.explore_std))
@@ -270,6 +260,30 @@ class ExperienceConfig:
             "servo_gain": self.servo_gain,
             "target": self.target,
         }
+
+
+def check_radius_range(value: Any) -> tuple[float, float]:
+    """``(low, high)`` radii of the circles driven round the cups, checked: ``0 < low <= high``.
+
+    Parameters
+    ----------
+    value : pair of float
+        The radii, m.
+
+    Returns
+    -------
+    tuple of float
+    """
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"radius_range must be a pair (low, high) of floats, got {value!r}"
+                        ) from exc
+    check_positive("radius_range[0]", lo)
+    check_finite_scalar("radius_range[1]", hi)
+    if hi < lo:
+        raise ValueError(f"radius_range must satisfy low <= high, got {value!r}")
+    return lo, hi
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -372,16 +386,35 @@ class Experience:
         )
 
 
+def gaze_limits(body_share: Any, params: Any) -> np.ndarray:
+    """Largest gaze rate a synergy realises without a joint at its rate limit, per share.
+
+    Parameters
+    ----------
+    body_share : array_like, shape (...)
+        The turret's share of the gaze command, in [0, 1] (0 when the body does
+        not serve the gaze).
+    params : RobotParams
+        The robot's rate limits.
+
+    Returns
+    -------
+    numpy.ndarray, shape (...)
+        :math:`u_{max} = \\min(\\dot\\phi_{max}/s,\\ \\dot\\psi_{max}/(1 - s))`, rad/s
+        (a term is left out when its share is 0).
+    """
+    share = np.asarray(body_share, dtype=float)
+    turret = np.where(share > 0.0, params.turret_rate_max / np.where(share > 0.0, share, 1.0),
+                      np.inf)
+    pan = np.where(share < 1.0, params.pan_rate_max / np.where(share < 1.0, 1.0 - share, 1.0),
+                   np.inf)
+    return np.minimum(turret, pan)
+
+
 def _gaze_limit(abilities: Abilities, model: RobotModel) -> float:
     """Largest gaze rate the synergy realises without a joint at its rate limit."""
     share = abilities.body_share if abilities.body_rotation else 0.0
-    p = model.params
-    limits = []
-    if share > 0.0:
-        limits.append(p.turret_rate_max / share)
-    if share < 1.0:
-        limits.append(p.pan_rate_max / (1.0 - share))
-    return float(min(limits))
+    return float(gaze_limits(share, model.params))
 
 
 def generate_experience(

@@ -6,6 +6,7 @@
   EKF or UKF (``ekf``);
 - :class:`MPCTracker` -- the analytic model with an MPC gaze controller (``mpc``);
 - :class:`ServoTracker` -- the proportional-servo baseline (``servo``);
+- :class:`StillTracker` -- the null tracker: the head keeps still (``still``);
 - :func:`compare_forward` / :func:`compare_inverse` -- learned models against the
   analytic model and the MPC on the same states (``compare``).
 """
@@ -27,6 +28,7 @@ from mentaltrack.trackers.servo import (
     integrate_joints,
     max_gaze_rate,
 )
+from mentaltrack.trackers.still import StillTracker
 
 __all__ = [
     "MentalTracker",
@@ -40,6 +42,7 @@ __all__ = [
     "resect_state",
     "ServoTracker",
     "ServoState",
+    "StillTracker",
     "integrate_joints",
     "max_gaze_rate",
     "check_efference_limits",
