@@ -9,7 +9,11 @@ the ``summary.json`` of the runs it reports, kept in ``docs/results/<run>/``:
     ``mentaltrack reproduce`` with the defaults (every tracker);
 ``learned-online-library``, ``learned-scripted-paper``, ``learned-scripted-library``
     the learned tracker alone with the other learning loops and presets (the
-    default run gives the fourth, online with the paper's preset).
+    default run gives the fourth, online with the paper's preset);
+``ukf``
+    the UKF dead-reckoning tracker (not a default tracker), reported beside the
+    EKF (each tracker draws its own streams, so a run of its own is the row it
+    would have in the default run).
 
 Usage::
 
@@ -45,8 +49,10 @@ RUNS: dict[str, dict] = {
                                "preset": "paper"},
     "learned-scripted-library": {"trackers": ["learned"], "learning": "scripted",
                                  "preset": "library"},
+    "ukf": {"trackers": ["ukf"]},
 }
-NAMES = {"learned": "learned (Jordan–Rumelhart)", "ekf": "EKF dead reckoning", "mpc": "MPC",
+NAMES = {"learned": "learned (Jordan–Rumelhart)", "ekf": "EKF dead reckoning",
+         "ukf": "UKF dead reckoning (`--trackers ukf`)", "mpc": "MPC",
          "still": "still (null tracker)", "servo": "proportional servo"}
 UNITS = {"rad2": "rad²", "scaled": "scaled"}
 
@@ -124,8 +130,12 @@ def render(summaries: dict[str, dict]) -> str:
         "| stage 3 correct |",
         "|---|---|---|---|",
     ]
-    for name in trackers:
-        s = d["trackers"][name]
+    extra = {n: summaries["ukf"]["trackers"][n] for n in ("ukf",) if "ukf" in summaries}
+    table = dict(d["trackers"])
+    rows_order = [n for t in trackers for n in ([t, *extra] if t == "ekf" else [t])]
+    table.update(extra)
+    for name in rows_order:
+        s = table[name]
         cells = [f"{_pct(s[f'stage{k}']['correct'])} / {_ci(s[f'stage{k}'], 'agree_egocentric')}"
                  for k in (1, 2)]
         lines.append(f"| {NAMES.get(name, name)} | {cells[0]} | {cells[1]} | "
@@ -148,6 +158,13 @@ def render(summaries: dict[str, dict]) -> str:
             f"egocentric prediction at {ego} of the scored choices in stages 1–2 (no efference "
             f"copy, carried) and choose the target at {cor} in stage 3 (self-locomotion): "
             f"{verdict}.")
+    if extra and "ekf" in trackers:
+        u, e = extra["ukf"]["stage3"], d["trackers"]["ekf"]["stage3"]
+        lines.append(
+            "The UKF (filterpy's UnscentedKalmanFilter with Merwe sigma points on the same "
+            "model functions as the EKF, `mentaltrack.dynamics.base_frame`; a run of its own, "
+            f"`--trackers ukf`) chooses the target at {_ci(u, 'correct')} in stage 3, beside "
+            f"the EKF's {_ci(e, 'correct')}.")
     if "still" in trackers:
         st = d["trackers"]["still"]
         lines.append(
@@ -261,8 +278,8 @@ def render(summaries: dict[str, dict]) -> str:
         "",
         "`mentaltrack variants --out DIR` runs the beyond-the-paper experiments (curriculum vs "
         "all abilities at once, active vs passive locomotion with and without vision during the "
-        "move, a distinctive landmark cup). `python scripts/refresh_results.py` reruns the five "
-        "runs above and rewrites this section.",
+        "move, a distinctive landmark cup). `python scripts/refresh_results.py` reruns the "
+        f"{len(RUNS)} runs above and rewrites this section.",
         END,
     ]
     return "\n".join(lines) + "\n"

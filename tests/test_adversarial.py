@@ -162,6 +162,20 @@ def _dc(cls_path: str) -> Callable[[dict], Any]:
 ENTRIES: list[Entry] = []
 
 
+@functools.cache
+def _tiny_experience() -> Any:
+    from mentaltrack.learners import ExperienceConfig, generate_experience
+
+    return generate_experience(fx().model, 3, [0], ExperienceConfig(n_episodes=1, n_steps=60))
+
+
+def _teacher_fit(kw: dict) -> Any:
+    """``DistalTeacher(**kw).fit(...)``: scikit-learn's convention checks hyperparameters at fit."""
+    from mentaltrack.learners import DistalTeacher
+
+    return DistalTeacher(**kw).fit(_tiny_experience())
+
+
 def entry(*args: Any, **kwargs: Any) -> None:
     ENTRIES.append(Entry(*args, **kwargs))
 
@@ -281,7 +295,7 @@ entry("ExperienceConfig", _dc("mentaltrack.learners.ExperienceConfig"), lambda: 
       optional=("n_episodes", "n_steps", "speed_std", "speed_tau", "explore_std",
                 "servo_gain", "target", "radius_range"),
       )
-entry("DistalTeacher", _dc("mentaltrack.learners.DistalTeacher"), lambda: {},
+entry("DistalTeacher.fit", lambda k: _teacher_fit(k), lambda: {},
       {"hidden": "int1", "inverse_hidden": "int1", "batch_size": "int1",
        "activation": "str_choice", "optimizer": "str_choice", "distal_error": "str_choice",
        "lr_schedule": "str_choice", "record_every": "int1"},

@@ -38,7 +38,7 @@ CONFIG = textwrap.dedent("""
 
     TINY = {"teacher": {"forward_stop": {"max_steps": 150}, "inverse_stop": {"max_steps": 80},
                         "record_every": 50},
-            "experience": {"n_episodes": 1, "n_steps": 150}}
+            "experience": {"episode_steps": 150}}  # the default, online loop
 
     def config(runs=2):
         return ExperimentConfig.quick(trackers=("ekf", "servo", "learned"), runs=runs,

@@ -72,7 +72,7 @@ def test_the_cli_refuses_bad_flags_in_one_line(tmp_path, capsys, argv, message):
 def test_the_cli_passes_learning_and_preset_on():
     args = cli.build_parser().parse_args(["reproduce", "--out", "x", "--learning", "scripted",
                                           "--preset", "library"])
-    cfg = cli._config(args, ("learned",))
+    cfg = cli._config(args, {"trackers": ("learned",), "scene": None})
     assert (cfg.learning, cfg.preset) == ("scripted", "library")
 
 

@@ -258,9 +258,9 @@ def test_a_model_of_another_run_is_foreign(folder):
 
 
 def test_a_learned_pair_with_an_edited_header_or_weight_is_trained_again(tmp_path):
-    from test_experiment import TINY
+    from test_experiment import TINY_ONLINE
 
-    cfg = small(runs=1, trackers=("learned",), stages=(1,), training=TINY)
+    cfg = small(runs=1, trackers=("learned",), stages=(1,), training=TINY_ONLINE)
     out = tmp_path / "out"
     first = run_experiment(cfg, out, n_jobs=1)
     path = _model(out, cfg, "learned-model-stage1-run0")

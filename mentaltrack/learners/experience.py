@@ -275,12 +275,12 @@ def check_radius_range(value: Any) -> tuple[float, float]:
     tuple of float
     """
     try:
-        lo, hi = (float(v) for v in value)
+        lo, hi = value
     except (TypeError, ValueError) as exc:
         raise TypeError(f"radius_range must be a pair (low, high) of floats, got {value!r}"
                         ) from exc
-    check_positive("radius_range[0]", lo)
-    check_finite_scalar("radius_range[1]", hi)
+    lo = check_positive("radius_range[0]", lo)  # refuses bools and strings
+    hi = check_finite_scalar("radius_range[1]", hi)
     if hi < lo:
         raise ValueError(f"radius_range must satisfy low <= high, got {value!r}")
     return lo, hi
