@@ -220,7 +220,8 @@ def render(summaries: dict[str, dict]) -> str:
     budget = summaries["default"]["trackers"]["learned"]["stage1"]["training"]["stop_rules"][0][
         "max_steps"]
     rows = [("default", cfg["preset"], cfg["learning"])] + [
-        (name, RUNS[name]["preset"], RUNS[name]["learning"]) for name in RUNS if name != "default"]
+        (name, RUNS[name]["preset"], RUNS[name]["learning"]) for name in RUNS
+        if name.startswith("learned-")]
     lines += [
         "### The learning loops and presets",
         "",
