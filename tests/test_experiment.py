@@ -419,7 +419,9 @@ def test_a_crash_keeps_finished_runs_and_writes_no_outputs(tmp_path):
     # the rerun, crash fixed, equals a fresh run
     fixed = dict(SPECS, boom=TrackerSpec("boom", build_dr))
     rerun = reproduce(cfg, tmp_path, specs=fixed, n_jobs=1)
-    assert all(k[2] == 2 or k[0] == "boom" for k in rerun.computed)
+    # the fixed boom is another version of its code: all its runs are recomputed, and
+    # only those (every run of dr finished before the crash)
+    assert set(rerun.computed) == {("boom", k, r) for k in cfg.stages for r in range(3)}
     fresh = reproduce(cfg, tmp_path / "fresh", specs=fixed, n_jobs=1)
     assert [r.to_json() for r in rerun.records] == [r.to_json() for r in fresh.records]
     assert _outputs(tmp_path) == _outputs(tmp_path / "fresh")

@@ -47,7 +47,7 @@ from mentaltrack.tasks.config import (
 from mentaltrack.tasks.protocol import mental_tracking_trip
 from mentaltrack.tasks.registry import BuildContext, TrackerSpec, TrainContext, resolve_specs
 from mentaltrack.tasks.results import ExperimentResult
-from mentaltrack.tasks.scoring import choose, summarise_choices
+from mentaltrack.tasks.scoring import choose
 from mentaltrack.tasks.store import RunRecord, Store, Trained, check_output_dir
 from mentaltrack.trackers.base import MentalTracker
 
@@ -538,7 +538,8 @@ def _sweep(
     wanted = [(n, k, r) for n in config.trackers for k in config.stages for r in range(config.runs)]
     done: dict = {}
     if store is not None:
-        done = store.load_records(config, wanted)
+        done = store.load_records(config, wanted,
+                                  {n: available[n].version for n in config.trackers})
     missing = [w for w in wanted if w not in done]
 
     import joblib
@@ -566,7 +567,8 @@ def _sweep(
                     want = tuple((k, r) for k, r in mine if r in chunk)
                     keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
                     cached = ({} if store is None else
-                              store.load_models(config, name, keys, spec.model_codec))
+                              store.load_models(config, name, keys, spec.model_codec,
+                                                version=spec.version))
                     tasks.append(joblib.delayed(_train_and_test)(config, spec, want, cached,
                                                                  caller))
                     training.append(name)
@@ -582,31 +584,21 @@ def _sweep(
                             f"training {', '.join(dict.fromkeys(training))}" if training else ""
                         )
                     if store is not None:
-                        store.save_models(config, job["tracker"], job["trained"],
-                                          available[job["tracker"]].model_codec)
+                        spec = available[job["tracker"]]
+                        store.save_models(config, spec.name, job["trained"], spec.model_codec,
+                                          version=spec.version)
                     for rec in job["records"]:
                         key = (rec.tracker, rec.stage, rec.run)
                         if store is not None:
-                            store.save_record(config, rec)
+                            store.save_record(config, rec, version=available[rec.tracker].version)
                         done[key] = rec
                         computed.append(key)
                         bar.update(1)
-    records = tuple(done[w] for w in wanted)
-    scene = config.scene
-    summaries: dict = {}
-    for name in config.trackers:
-        summaries[name] = {}
-        for k in config.stages:
-            chosen = np.stack([done[(name, k, r)].chosen for r in range(config.runs)])
-            summaries[name][k] = summarise_choices(
-                chosen, scene.target, scene.egocentric_prediction, scene.occluded(),
-                n_cups=scene.n_cups,
-            )
     order = {w: i for i, w in enumerate(wanted)}
-    return ExperimentResult(
-        config=config,
-        records=records,
-        summaries=summaries,
-        computed=tuple(sorted(computed, key=order.__getitem__)),
+    return ExperimentResult.from_records(
+        config,
+        [done[w] for w in wanted],
+        computed=sorted(computed, key=order.__getitem__),
         seconds=time.perf_counter() - t0,
+        versions={n: available[n].version for n in config.trackers},
     )

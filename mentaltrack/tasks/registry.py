@@ -7,12 +7,26 @@ when it learns (``train``, given a :class:`TrainContext`, returning one
 configuration before any work (``check``). :func:`tracker_specs` gives the
 library's own trackers; :func:`resolve_specs` adds a user's and checks the
 configuration against them.
+
+Each spec carries a ``version`` that binds what it computed in an output
+folder (:mod:`~mentaltrack.tasks.store`): a record or model written for
+another version of the tracker is recomputed with one warning, never used.
+The library's trackers carry an explicit version, bumped by hand when their
+behaviour changes; a user's tracker, by default, a hash of its code
+(:func:`code_version`).
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import inspect
+import os
+import sys
+import types
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +45,7 @@ __all__ = [
     "TrackerSpec",
     "tracker_specs",
     "resolve_specs",
+    "code_version",
     "LEARNED_PAIR",
 ]
 
@@ -140,6 +155,24 @@ class TrackerSpec:
         JSON in an output folder and rebuilt; None means
         :data:`~mentaltrack.tasks.store.PLAIN_DATA` (the model is plain data:
         arrays, numbers, str, lists, dicts ...). Never pickled.
+    version : str or None
+        The version of the tracker's behaviour. The records and models it
+        writes to an output folder are bound to it: one written for another
+        version is stale, recomputed with one
+        :class:`~mentaltrack.tasks.store.StaleFileWarning`, never used. None
+        (the default) stands for :func:`code_version` of ``build``, ``train``,
+        ``check`` and the codec's functions, ``"source-<16 hex digits>"``,
+        computed here: a change to the code of the tracker changes it. Give a
+        version of your own (e.g. ``"2"``) to decide by hand what counts as a
+        change -- the library's trackers do.
+
+    Notes
+    -----
+    After construction ``version`` always holds a str. The default follows
+    the code it can see (:func:`code_version`): it misses a change to data
+    files the tracker reads, to installed packages, or to code reached only
+    through another module's attribute (``helpers.f()``); a tracker that
+    depends on those should be given an explicit version.
     """
 
     name: str
@@ -147,6 +180,7 @@ class TrackerSpec:
     train: Callable[[TrainContext], Sequence[Trained]] | None = None
     check: Callable[[ExperimentConfig], None] | None = None
     codec: ModelCodec | None = None
+    version: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -159,6 +193,15 @@ class TrackerSpec:
             raise TypeError(f"check must be callable or None, got {self.check!r}")
         if self.codec is not None and not isinstance(self.codec, ModelCodec):
             raise TypeError(f"codec must be a ModelCodec or None, got {self.codec!r}")
+        if self.version is None:
+            roots = [self.build, self.train, self.check]
+            if self.codec is not None:
+                roots += [self.codec.encode, self.codec.decode]
+            object.__setattr__(self, "version", code_version(*(f for f in roots if f)))
+        elif not isinstance(self.version, str) or not self.version.strip() or (
+                not self.version.isprintable()) or len(self.version) > 200:
+            raise TypeError(f"version must be a non-empty printable str of at most 200 "
+                            f"characters, or None, got {self.version!r:.80}")
 
     @property
     def model_codec(self) -> ModelCodec:
@@ -176,14 +219,29 @@ def tracker_specs() -> dict[str, TrackerSpec]:
         ``learned``, ``ekf``, ``mpc``, ``servo`` and ``ukf`` (the dead-reckoning
         tracker on filterpy's UnscentedKalmanFilter).
     """
+    v = LIBRARY_VERSIONS
     return {
         "learned": TrackerSpec("learned", _learned_build, _learned_train, _learned_check,
-                               LEARNED_PAIR),
-        "ekf": TrackerSpec("ekf", _ekf_build),
-        "mpc": TrackerSpec("mpc", _mpc_build),
-        "servo": TrackerSpec("servo", _servo_build),
-        "ukf": TrackerSpec("ukf", _ukf_build),
+                               LEARNED_PAIR, version=v["learned"]),
+        "ekf": TrackerSpec("ekf", _ekf_build, version=v["ekf"]),
+        "mpc": TrackerSpec("mpc", _mpc_build, version=v["mpc"]),
+        "servo": TrackerSpec("servo", _servo_build, version=v["servo"]),
+        "ukf": TrackerSpec("ukf", _ukf_build, version=v["ukf"]),
     }
+
+
+#: The versions of the library's trackers (:attr:`TrackerSpec.version`). Bump
+#: a tracker's version by hand in the change that alters what it computes
+#: (its trips, or its training): the records and models of the old version in
+#: every output folder are then recomputed, with one warning, instead of being
+#: reused (CONTRIBUTING.md).
+LIBRARY_VERSIONS: Mapping[str, str] = types.MappingProxyType({
+    "learned": "1",
+    "ekf": "1",
+    "mpc": "1",
+    "servo": "1",
+    "ukf": "1",
+})
 
 
 _TRAINING_KEYS = ("teacher", "experience")
@@ -389,3 +447,254 @@ def resolve_specs(
         if available[name].check is not None:
             available[name].check(config)
     return available
+
+
+# ------------------------------------------------------------- code version
+#: At most this many functions and classes are read for one code version.
+_MAX_CODE_OBJECTS = 256
+_SCALARS = (bool, int, float, complex, str, bytes, type(None))
+
+
+def code_version(*args: Any) -> str:
+    """A version naming the code of callables and of the user code they reach.
+
+    The default :attr:`TrackerSpec.version` of a user's tracker: a change to
+    the code of its builder, trainer, checker, codec, of the tracker class
+    the builder makes, or of the functions and classes they use, changes it.
+
+    Parameters
+    ----------
+    *args : callable
+        The objects whose code is named: functions, lambdas, classes,
+        methods, :func:`functools.partial` objects, callable instances.
+
+    Returns
+    -------
+    str
+        ``"source-"`` and the first 16 hexadecimal digits of a SHA-256 of
+        what was read; the same code gives the same version in every process.
+
+    Notes
+    -----
+    From the given objects the walk follows, breadth first, every function
+    and class they reach *in user code* -- code outside the library, the
+    standard library and installed packages (``site-packages``): the globals
+    and closure variables each function's code names (so the class a builder
+    makes, ``lambda ctx: MyTracker(...)``, is reached), its defaults, its
+    return annotation, a class's bases and methods, a partial's function and
+    arguments, a bound method's function and class (and the constant
+    attributes of its instance, as of a callable instance). Of each it reads:
+
+    1. the source (:func:`inspect.getsource`), when it can be found: a
+       module's file, or a notebook cell (IPython keeps the cells' text);
+    2. otherwise the compiled code: the bytecode, names and constants of a
+       function's code object, recursively (a function whose source cannot
+       be read, such as one made by ``exec``); for a class (one defined in a
+       notebook, whose source Python 3.11 cannot find) the source, or
+       else the code, of each of its methods and the values of its plain
+       attributes, by name.
+
+    Library code, modules and objects other than functions and classes are
+    named, not read: they are covered by the library's own version (which
+    enters the configuration's key) or not at all. Numbers, strings and
+    tuples of them that the code names as globals or closure variables enter
+    by value; mutable data (lists, dicts, arrays) does not, since the
+    experiment may mutate it. A walk stops after 256 objects.
+    """
+    text = "\n\x00".join(_code_parts(args))
+    return "source-" + hashlib.sha256(text.encode("utf-8", "backslashreplace")).hexdigest()[:16]
+
+
+def _code_parts(objects: Sequence[Any]) -> list[str]:
+    """What :func:`code_version` reads, one text per object reached, in the walk's order."""
+    parts: list[str] = []
+    queue: deque = deque(objects)
+    seen: list[Any] = []  # keeps every visited object alive, so ids stay unique
+    ids: set[int] = set()
+    while queue:
+        obj = queue.popleft()
+        if id(obj) in ids:
+            continue
+        ids.add(id(obj))
+        seen.append(obj)
+        if len(seen) > _MAX_CODE_OBJECTS:
+            parts.append("(walk stopped)")
+            break
+        parts.append(_describe(obj, queue))
+    return parts
+
+
+def _describe(obj: Any, queue: deque) -> str:
+    """What is read of one object of a :func:`code_version` walk; what it reaches is queued."""
+    if isinstance(obj, functools.partial):
+        queue.append(obj.func)
+        for v in (*obj.args, *obj.keywords.values()):
+            if _followable(v):
+                queue.append(v)
+        kw = sorted((k, _value_text(v)) for k, v in obj.keywords.items())
+        return f"partial {[_value_text(a) for a in obj.args]} {kw}"
+    if isinstance(obj, types.MethodType):
+        queue.append(obj.__func__)
+        owner = obj.__self__
+        queue.append(owner if isinstance(owner, type) else type(owner))
+        state = "" if isinstance(owner, type) else _instance_text(owner)
+        return f"method {_name(obj.__func__)} of {state}"
+    if isinstance(obj, (staticmethod, classmethod)):
+        queue.append(obj.__func__)
+        return "descriptor"
+    if isinstance(obj, property):
+        queue.extend(f for f in (obj.fget, obj.fset, obj.fdel) if f is not None)
+        return "property"
+    if not isinstance(obj, (types.FunctionType, type)):
+        if callable(obj) and not isinstance(obj, types.BuiltinFunctionType) and \
+                _is_user_code(type(obj)):
+            queue.append(type(obj))  # a callable instance: its class
+            return f"instance of {_name(type(obj))} {_instance_text(obj)}"
+        return f"uses {_name(obj)}"
+    if not _is_user_code(obj):
+        return f"uses {_name(obj)}"
+    if isinstance(obj, type):
+        for base in obj.__mro__[1:]:
+            if _is_user_code(base):
+                queue.append(base)
+        members = sorted(vars(obj).items())
+        for _, v in members:
+            if _followable(v):
+                queue.append(v)  # the methods: their source, and what their code uses
+        text = _source(obj)
+        if text is None:  # e.g. a class of a notebook (no file for __main__)
+            text = "\n".join(f"{k} = {_value_text(v)}" for k, v in members
+                             if not (k.startswith("__") and k.endswith("__")))
+        return f"class {_name(obj)}\n{text}"
+    constants = []
+    for name, value in _references(obj):
+        if _followable(value):
+            queue.append(value)
+        elif name is not None and _is_constant(value):
+            constants.append(f"{name} = {_const_text(value)}")
+    text = _source(obj)
+    text = _code_text(obj.__code__) if text is None else text
+    return "\n".join([f"function {_name(obj)}", text, *constants])
+
+
+def _followable(value: Any) -> bool:
+    return isinstance(value, (types.FunctionType, types.MethodType, type, functools.partial,
+                              staticmethod, classmethod, property)) or (
+        callable(value) and not isinstance(value, (types.ModuleType, types.BuiltinFunctionType))
+        and _is_user_code(type(value)))
+
+
+def _references(fn: types.FunctionType) -> Iterator[tuple[str | None, Any]]:
+    """The globals and closure variables a function's code names, its defaults and return type."""
+    code = fn.__code__
+    g = fn.__globals__
+    for name in dict.fromkeys(_code_names(code)):
+        if name in g:
+            yield name, g[name]
+    for name, cell in zip(code.co_freevars, fn.__closure__ or (), strict=False):
+        try:
+            yield name, cell.cell_contents
+        except ValueError:  # an empty cell
+            continue
+    for v in fn.__defaults__ or ():
+        yield None, v
+    for k, v in sorted((fn.__kwdefaults__ or {}).items()):
+        yield k, v
+    ret = getattr(fn, "__annotations__", {}).get("return")
+    if isinstance(ret, str):
+        ret = g.get(ret)
+    if isinstance(ret, type):
+        yield None, ret
+
+
+def _code_names(code: types.CodeType) -> list[str]:
+    names = list(code.co_names)
+    for c in code.co_consts:
+        if isinstance(c, types.CodeType):
+            names += _code_names(c)
+    return names
+
+
+def _code_text(code: types.CodeType) -> str:
+    """A code object as text (bytecode, names, constants; not line numbers)."""
+    consts = [_code_text(c) if isinstance(c, types.CodeType) else _const_text(c)
+              for c in code.co_consts]
+    return (f"code {code.co_name} {code.co_code.hex()} names={code.co_names} "
+            f"vars={code.co_varnames} free={code.co_freevars} consts={consts}")
+
+
+def _const_text(value: Any) -> str:
+    if isinstance(value, (tuple, frozenset)):
+        items = [_const_text(v) for v in value]
+        return f"{type(value).__name__}({sorted(items) if isinstance(value, frozenset) else items})"
+    return repr(value) if isinstance(value, _SCALARS) else f"<{_name(type(value))}>"
+
+
+def _instance_text(obj: Any) -> str:
+    """An instance's attributes that are constants (numbers, str ...), by name."""
+    try:
+        attrs = dict(vars(obj))
+    except TypeError:  # no __dict__ (slots)
+        attrs = {k: getattr(obj, k) for k in getattr(type(obj), "__slots__", ())
+                 if isinstance(k, str) and hasattr(obj, k)}
+    return str(sorted((k, _const_text(v)) for k, v in attrs.items() if _is_constant(v)))
+
+
+def _is_constant(value: Any) -> bool:
+    if isinstance(value, tuple):
+        return all(_is_constant(v) for v in value)
+    return isinstance(value, _SCALARS)
+
+
+def _value_text(value: Any) -> str:
+    """A value as text that names no memory address."""
+    if isinstance(value, (types.FunctionType, type)):
+        return _name(value)
+    if isinstance(value, (staticmethod, classmethod)):
+        return f"{type(value).__name__} {_name(value.__func__)}"
+    if isinstance(value, property):
+        return "property"
+    return _const_text(value)
+
+
+def _name(obj: Any) -> str:
+    qual = getattr(obj, "__qualname__", None) or type(obj).__qualname__
+    return f"{getattr(obj, '__module__', None) or type(obj).__module__}.{qual}"
+
+
+def _source(obj: Any) -> str | None:
+    try:
+        return inspect.getsource(obj)
+    except Exception:  # no file (exec, a notebook's class), a built-in: read the code instead
+        return None
+
+
+@functools.cache
+def _library_prefixes() -> tuple[str, ...]:
+    """Folders of the standard library and of installed packages (not user code)."""
+    import site
+    import sysconfig
+
+    paths = {sysconfig.get_paths().get(k) for k in ("stdlib", "platstdlib", "purelib",
+                                                      "platlib")}
+    try:
+        paths.update(site.getsitepackages())
+    except AttributeError:  # pragma: no cover - an old virtualenv's site module
+        pass
+    paths.add(site.getusersitepackages())
+    return tuple(sorted(os.path.realpath(p) + os.sep for p in paths if p))
+
+
+def _is_user_code(obj: Any) -> bool:
+    """Whether a function or class is user code: not the library's, Python's or a package's."""
+    mod = getattr(obj, "__module__", None)
+    if not isinstance(mod, str):
+        return False
+    top = mod.partition(".")[0]
+    if top == "mentaltrack":
+        return False
+    file = getattr(sys.modules.get(mod), "__file__", None)
+    if isinstance(file, str):
+        return not os.path.realpath(file).startswith(_library_prefixes())
+    # no file: a built-in module, or a notebook's __main__ / a module made at run time
+    return top != "builtins" and top not in sys.stdlib_module_names

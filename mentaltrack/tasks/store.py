@@ -75,6 +75,8 @@ __all__ = [
     "Commit",
     "FolderInUseError",
     "DamagedFileWarning",
+    "StaleFileWarning",
+    "DamagedFileError",
     "atomic_write",
     "check_output_dir",
 ]
@@ -93,10 +95,32 @@ _LOCK_NAME = ".mentaltrack.lock"
 _TEMPORARY = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")
 #: The largest JSON file read (a record is a few kB): larger ones are damaged.
 _MAX_JSON_BYTES = 64 * 2**20
+#: Accept a record or model written by any version of its tracker (a reader's choice).
+_ANY_VERSION = object()
 
 
 class DamagedFileWarning(UserWarning):
     """A file of an output folder was damaged or foreign; it is recomputed, never used."""
+
+
+class StaleFileWarning(DamagedFileWarning):
+    """Records or models of an output folder were written by another version of their tracker.
+
+    They are recomputed, never used (:attr:`TrackerSpec.version
+    <mentaltrack.tasks.TrackerSpec.version>`). A subclass of
+    :class:`DamagedFileWarning`, so that what reports or filters damaged files
+    reports or filters stale ones too.
+    """
+
+
+class DamagedFileError(ValueError):
+    """A file of an output folder is damaged or foreign where nothing may be recomputed.
+
+    Raised by a store opened read-only (:meth:`Store.open` with
+    ``readonly=True``, as :meth:`ExperimentResult.load
+    <mentaltrack.tasks.ExperimentResult.load>` does) instead of a
+    :class:`DamagedFileWarning`.
+    """
 
 
 class FolderInUseError(RuntimeError):
@@ -579,13 +603,18 @@ def check_output_dir(out: str | os.PathLike, *, create: bool = True) -> Path:
 
 # -------------------------------------------------------------------- lock
 class _FolderLock:
-    """An exclusive advisory lock on ``DIR/.mentaltrack.lock``, re-entrant within a process."""
+    """An advisory lock on ``DIR/.mentaltrack.lock``, re-entrant within a process.
 
-    _held: dict[str, list] = {}  # real path -> [fd, count, pid]
+    Exclusive for a writer; shared for readers (:meth:`Store.open` with
+    ``readonly=True``), which exclude writers but not each other.
+    """
+
+    _held: dict[str, list] = {}  # real path -> [fd or None, count, pid, shared]
     _guard = threading.Lock()
 
     @classmethod
-    def acquire(cls, root: Path, timeout: float | None) -> tuple[str, bool]:
+    def acquire(cls, root: Path, timeout: float | None, *, shared: bool = False
+                ) -> tuple[str, bool]:
         """Take the lock of ``root``: ``(key, first)``, ``first`` when not already held here."""
         import time
 
@@ -593,17 +622,26 @@ class _FolderLock:
         with cls._guard:
             entry = cls._held.get(key)
             if entry is not None and entry[2] == os.getpid():
+                if entry[3] and not shared:
+                    raise FolderInUseError(
+                        f"{str(root)!r} is open read-only in this process; close that store "
+                        "before writing the folder")
                 entry[1] += 1
                 return key, False
         path = Path(key) / _LOCK_NAME
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+            fd: int | None = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
         except OSError as exc:
-            raise ValueError(f"out must be a writable folder: cannot open its lock {str(path)!r}"
-                             f" ({exc.strerror or exc})") from None
+            if not shared:
+                raise ValueError(f"out must be a writable folder: cannot open its lock "
+                                 f"{str(path)!r} ({exc.strerror or exc})") from None
+            try:  # a reader of a read-only folder: its lock if it has one, else none
+                fd = os.open(path, os.O_RDONLY)
+            except OSError:
+                fd = None
         deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            if _try_lock(fd):
+        while fd is not None:
+            if _try_lock(fd, shared):
                 break
             if deadline is not None and time.monotonic() >= deadline:
                 try:
@@ -617,10 +655,11 @@ class _FolderLock:
                     "give another output folder"
                 )
             time.sleep(0.05)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        if fd is not None and not shared:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         with cls._guard:
-            cls._held[key] = [fd, 1, os.getpid()]
+            cls._held[key] = [fd, 1, os.getpid(), shared]
         return key, True
 
     @classmethod
@@ -634,11 +673,14 @@ class _FolderLock:
             if entry[1] > 0:
                 return
             del cls._held[key]
-        fd = entry[0]
-        try:
-            os.ftruncate(fd, 0)
-        except OSError:
-            pass
+        fd, shared = entry[0], entry[3]
+        if fd is None:
+            return
+        if not shared:
+            try:
+                os.ftruncate(fd, 0)
+            except OSError:
+                pass
         _unlock(fd)
         os.close(fd)
 
@@ -646,9 +688,9 @@ class _FolderLock:
 try:  # POSIX
     import fcntl
 
-    def _try_lock(fd: int) -> bool:
+    def _try_lock(fd: int, shared: bool = False) -> bool:
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
         except BlockingIOError:
             return False
         return True
@@ -659,7 +701,7 @@ try:  # POSIX
 except ImportError:  # pragma: no cover - Windows
     import msvcrt
 
-    def _try_lock(fd: int) -> bool:
+    def _try_lock(fd: int, shared: bool = False) -> bool:  # no shared locks: exclusive
         try:
             msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
         except OSError:
@@ -684,6 +726,9 @@ class Store:
         The folder.
     lock_key : str
         The lock held (from :meth:`open`).
+    readonly : bool
+        A reader's store (from ``open(..., readonly=True)``): it writes
+        nothing, and a damaged or foreign file is a :class:`DamagedFileError`.
 
     Notes
     -----
@@ -693,14 +738,17 @@ class Store:
     for the formats, the checks on reading and the commit of outputs.
     """
 
-    def __init__(self, root: Path, lock_key: str) -> None:
+    def __init__(self, root: Path, lock_key: str, readonly: bool = False) -> None:
         self._root = Path(root)
         self._lock_key = lock_key
+        self._readonly = bool(readonly)
         self._finalizer = weakref.finalize(self, _FolderLock.release, lock_key)
         self._configs: set[str] = set()  # configuration keys whose config.json is checked
+        self._stale: list[tuple[Path, Any]] = []  # (file, its version) left out as stale
 
     @classmethod
-    def open(cls, out: str | os.PathLike, *, timeout: float | None = 0.0) -> Store:
+    def open(cls, out: str | os.PathLike, *, timeout: float | None = 0.0,
+             readonly: bool = False) -> Store:
         """Lock the folder ``out`` (created if missing) and finish or discard an interrupted commit.
 
         Parameters
@@ -711,6 +759,11 @@ class Store:
             Seconds to wait for another process's lock: 0 (default) fails at
             once, None waits for ever. The same process may open a folder it
             holds again (the lock counts; only the first open recovers).
+        readonly : bool
+            Open an existing folder to read it only: the lock is shared (other
+            readers may hold it too, a writer may not), nothing is created,
+            recovered or written, and a damaged or foreign file raises
+            :class:`DamagedFileError` instead of being recomputed.
 
         Returns
         -------
@@ -719,14 +772,31 @@ class Store:
         Raises
         ------
         FolderInUseError
-            When another process holds the folder's lock after ``timeout``.
+            When another process holds the folder's lock after ``timeout``
+            (for a reader: a writer holds it).
         ValueError
-            When ``out`` is not a writable folder.
+            When ``out`` is not a writable folder (with ``readonly``: not a
+            folder).
+        FileNotFoundError
+            With ``readonly``, when ``out`` does not exist.
         """
         if timeout is not None:
             from mentaltrack.dynamics._validation import check_nonnegative
 
             timeout = check_nonnegative("timeout", timeout)
+        if not isinstance(readonly, (bool, np.bool_)):
+            raise TypeError(f"readonly must be a bool, got {readonly!r}")
+        if readonly:
+            if not isinstance(out, (str, os.PathLike)) or not str(out):
+                raise TypeError(f"out must be a path, got {type(out).__name__} {out!r}")
+            root = Path(out)
+            if not root.exists():
+                raise FileNotFoundError(f"out must be an existing folder to read, got "
+                                        f"{str(root)!r}, which does not exist")
+            if not root.is_dir():
+                raise ValueError(f"out must be a folder, got {str(root)!r}, which is a file")
+            key, _ = _FolderLock.acquire(root, timeout, shared=True)
+            return cls(root, key, readonly=True)
         root = check_output_dir(out)
         key, first = _FolderLock.acquire(root, timeout)
         store = cls(root, key)
@@ -753,9 +823,19 @@ class Store:
         """The output folder."""
         return self._root
 
+    @property
+    def readonly(self) -> bool:
+        """Whether the store was opened to read only (``open(..., readonly=True)``)."""
+        return self._readonly
+
     def _check_open(self) -> None:
         if not self._finalizer.alive:
             raise ValueError(f"the store of {str(self._root)!r} is closed")
+
+    def _check_writable(self) -> None:
+        self._check_open()
+        if self._readonly:
+            raise ValueError(f"the store of {str(self._root)!r} is open read-only")
 
     # ------------------------------------------------------------ recovery
     def _recover(self) -> None:
@@ -804,6 +884,7 @@ class Store:
 
     def _folder(self, path: Path) -> Path:
         """Create ``path`` (and parents under root), moving aside what is not a folder."""
+        self._check_writable()
         rel = path.relative_to(self._root)
         p = self._root
         for part in rel.parts:
@@ -815,6 +896,9 @@ class Store:
 
     # ------------------------------------------------------- generic data
     def _damaged(self, path: Path, reason: str) -> None:
+        if self._readonly:
+            raise DamagedFileError(f"{path}: {reason}; a reader does not recompute it (run the "
+                                   "command that wrote the folder again to repair it)")
         moved = ""
         if path.is_symlink() or path.exists() and not path.is_file():
             moved = f" (moved aside to {_move_aside(path).name})"
@@ -857,7 +941,7 @@ class Store:
         """
         from mentaltrack.learners.io import archive_digest
 
-        self._check_open()
+        self._check_writable()
         dest = self._root / path
         self._folder(dest.parent)
         doc = {"format": kind, "format_version": version, "binding": dict(binding),
@@ -886,10 +970,17 @@ class Store:
             The content; None when the file is missing, or damaged (then a
             :class:`DamagedFileWarning` names it).
         """
+        p = self._root / path
+        doc = self._read_json_doc(p, kind, version)
+        if doc is None or not self._bound(p, doc["binding"], binding):
+            return None
+        return doc["content"]
+
+    def _read_json_doc(self, p: Path, kind: str, version: int) -> dict | None:
+        """A JSON document of :meth:`write_json` whose format and digest are right, or None."""
         from mentaltrack.learners.io import archive_digest
 
         self._check_open()
-        p = self._root / path
         raw = self._read_bytes(p, _MAX_JSON_BYTES)
         if raw is None:
             return None
@@ -914,10 +1005,43 @@ class Store:
         if doc["sha256"] != archive_digest(doc, {}):
             self._damaged(p, "does not match its checksum (edited or damaged)")
             return None
-        if doc["binding"] != _jsonish(binding):
-            self._damaged(p, f"belongs to {doc['binding']!r:.200}, not {dict(binding)!r:.200}")
-            return None
-        return doc["content"]
+        return doc
+
+    def _bound(self, p: Path, found: Any, binding: Mapping[str, Any],
+               tracker_version: Any = None) -> bool:
+        """Whether a file's binding is ``binding`` (and, unless None, ``tracker_version``).
+
+        A file bound to the same (key, tracker, stage, run) but another
+        version of the tracker is *stale*: noted in ``self._stale`` (reported
+        by :meth:`_warn_stale`), not damaged. ``tracker_version`` is
+        :data:`_ANY_VERSION` to accept any.
+        """
+        want = _jsonish(binding)
+        if tracker_version is not None and isinstance(found, dict):
+            theirs = found.get("version")
+            rest = {k: v for k, v in found.items() if k != "version"}
+            if rest == want and (tracker_version is _ANY_VERSION or theirs == tracker_version):
+                return True
+            if rest == want:
+                self._stale.append((p, theirs))
+                return False
+        elif found == want:
+            return True
+        self._damaged(p, f"belongs to {found!r:.200}, not {dict(binding)!r:.200}")
+        return False
+
+    def _warn_stale(self, what: str, tracker: str, version: str) -> None:
+        """One :class:`StaleFileWarning` for the stale files noted since the last call."""
+        stale, self._stale = self._stale, []
+        if not stale:
+            return
+        found = sorted({"none (an older mentaltrack)" if v is None else repr(v)
+                        for _, v in stale}, key=str)
+        folders = sorted({str(f.parent) for f, _ in stale})
+        warnings.warn(StaleFileWarning(
+            f"{', '.join(folders)}: {len(stale)} {what} of tracker {tracker!r} were written by "
+            f"its version {', '.join(found)}, not the current {version!r}; they are recomputed"
+        ), stacklevel=3)
 
     def write_arrays(self, path: str | os.PathLike, kind: str, binding: Mapping[str, Any],
                      arrays: Mapping[str, np.ndarray], meta: Any, *, version: int = 1) -> None:
@@ -941,7 +1065,7 @@ class Store:
         from mentaltrack import __version__
         from mentaltrack.learners.io import encode_archive
 
-        self._check_open()
+        self._check_writable()
         dest = self._root / path
         self._folder(dest.parent)
         header = {"format": kind, "format_version": version, "library_version": __version__,
@@ -969,28 +1093,66 @@ class Store:
             The arrays and the JSON description; None when the file is
             missing or damaged (then a :class:`DamagedFileWarning` names it).
         """
+        p = self._root / path
+        got = self._read_archive(p, kind, version)
+        if got is None or not self._bound(p, got[0].get("binding"), binding):
+            return None
+        return got[1], got[0].get("meta")
+
+    def _read_archive(self, p: Path, kind: str, version: int
+                      ) -> tuple[dict, dict[str, np.ndarray]] | None:
+        """The header and arrays of an archive of :meth:`write_arrays` (digest right), or None."""
         from mentaltrack.learners.io import decode_archive
 
         self._check_open()
-        p = self._root / path
         raw = self._read_bytes(p, None)
         if raw is None:
             return None
         try:
-            header, arrays = decode_archive(raw, str(p), format=kind, versions=(version,))
+            return decode_archive(raw, str(p), format=kind, versions=(version,))
         except ValueError as exc:
             self._damaged(p, str(exc).removeprefix(f"{p} "))
             return None
-        if header.get("binding") != _jsonish(binding):
-            self._damaged(p, f"belongs to {header.get('binding')!r:.200}, not "
-                          f"{dict(binding)!r:.200}")
-            return None
-        return arrays, header.get("meta")
 
     # ----------------------------------------------------------- records
-    def load_records(self, config: ExperimentConfig, wanted: Iterable[tuple[str, int, int]]
+    def load_records(self, config: ExperimentConfig, wanted: Iterable[tuple[str, int, int]],
+                     versions: Mapping[str, str] | None = None) -> dict:
+        """The finished records among ``wanted``; damaged and stale ones are left out.
+
+        Parameters
+        ----------
+        config : ExperimentConfig
+            The configuration.
+        wanted : iterable of (str, int, int)
+            ``(tracker, stage, run)`` keys.
+        versions : dict of str to str, optional
+            The current version of each tracker of ``wanted``
+            (:attr:`TrackerSpec.version <mentaltrack.tasks.TrackerSpec.version>`):
+            a record written by another version is *stale*, left out to be
+            recomputed, with one :class:`StaleFileWarning` per tracker. None
+            accepts any version.
+
+        Returns
+        -------
+        dict
+            ``{(tracker, stage, run): RunRecord}`` for the records found intact
+            (and of the current version).
+        """
+        wanted = list(wanted)
+        if versions is not None:
+            versions = _check_versions(versions, {t for t, _, _ in wanted})
+        found = {}
+        for tracker in dict.fromkeys(t for t, _, _ in wanted):
+            want = _ANY_VERSION if versions is None else versions[tracker]
+            mine = [w for w in wanted if w[0] == tracker]
+            found.update({w: rec for w, (rec, _) in self._records(config, mine, want).items()})
+            if versions is not None:
+                self._warn_stale("records", tracker, versions[tracker])
+        return found
+
+    def read_records(self, config: ExperimentConfig, wanted: Iterable[tuple[str, int, int]]
                      ) -> dict:
-        """The finished records among ``wanted``; damaged ones are left out, to be recomputed.
+        """The records among ``wanted`` with the version of the tracker that wrote each.
 
         Parameters
         ----------
@@ -1002,31 +1164,39 @@ class Store:
         Returns
         -------
         dict
-            ``{(tracker, stage, run): RunRecord}`` for the records found intact.
+            ``{(tracker, stage, run): (RunRecord, version)}`` for the records
+            found intact, whatever their version (``None`` for a record written
+            before trackers had versions). Damaged ones are left out with a
+            :class:`DamagedFileWarning` -- or raise :class:`DamagedFileError`
+            when the store is read-only.
         """
+        return self._records(config, list(wanted), _ANY_VERSION)
+
+    def _records(self, config: ExperimentConfig, wanted: list, want: Any) -> dict:
         runs_dir = self.runs_dir(config)
         if not runs_dir.is_dir():
             return {}
         key = config.key()
+        scene = config.scene
         found = {}
         for t, k, r in wanted:
             path = runs_dir / _record_name(t, k, r)
-            content = self.read_json(path.relative_to(self._root), _RECORD_KIND,
-                                     _binding(key, t, k, r), version=RECORD_FORMAT)
-            if content is None:
+            doc = self._read_json_doc(path, _RECORD_KIND, RECORD_FORMAT)
+            if doc is None or not self._bound(path, doc["binding"], _binding(key, t, k, r), want):
                 continue
             try:
-                rec = RunRecord.from_dict(content, n_locations=config.scene.n_locations)
+                rec = RunRecord.from_dict(doc["content"], n_locations=scene.n_locations,
+                                          n_cups=scene.n_cups)
             except ValueError as exc:
                 self._damaged(path, f"is not a valid record ({exc})")
                 continue
             if (rec.tracker, rec.stage, rec.run) != (t, k, r):
                 self._damaged(path, f"holds the record of {(rec.tracker, rec.stage, rec.run)}")
                 continue
-            found[(t, k, r)] = rec
+            found[(t, k, r)] = (rec, doc["binding"].get("version"))
         return found
 
-    def save_record(self, config: ExperimentConfig, record: RunRecord) -> None:
+    def save_record(self, config: ExperimentConfig, record: RunRecord, *, version: str) -> None:
         """Write one record atomically (and the records folder's ``config.json`` once).
 
         Parameters
@@ -1035,9 +1205,12 @@ class Store:
             The configuration it belongs to.
         record : RunRecord
             A finished test trip.
+        version : str
+            The version of the tracker that made it (it binds the record).
         """
         if not isinstance(record, RunRecord):
             raise TypeError(f"record must be a RunRecord, got {type(record).__name__}")
+        version = _check_version(version)
         runs_dir = self._folder(self.runs_dir(config))
         if config.key() not in self._configs:
             cfg_path = runs_dir / "config.json"
@@ -1047,14 +1220,15 @@ class Store:
             if not cfg_path.is_file() or cfg_path.read_bytes() != text.encode():
                 atomic_write(cfg_path, text)
             self._configs.add(config.key())
+        binding = _binding(config.key(), record.tracker, record.stage, record.run)
         self.write_json((runs_dir / record.filename).relative_to(self._root), _RECORD_KIND,
-                        _binding(config.key(), record.tracker, record.stage, record.run),
-                        record.to_dict(), version=RECORD_FORMAT)
+                        {**binding, "version": version}, record.to_dict(), version=RECORD_FORMAT)
 
     # ------------------------------------------------------------ models
     def load_models(self, config: ExperimentConfig, tracker: str,
-                    keys: Iterable[tuple[int, int]], codec: ModelCodec = PLAIN_DATA) -> dict:
-        """The trained models among ``keys``; damaged ones are left out, to be trained again.
+                    keys: Iterable[tuple[int, int]], codec: ModelCodec = PLAIN_DATA, *,
+                    version: str | None = None) -> dict:
+        """The trained models among ``keys``; damaged and stale ones are left out (trained again).
 
         Parameters
         ----------
@@ -1066,6 +1240,10 @@ class Store:
             ``(stage trained, run)``, stage 0 for the all-at-once training.
         codec : ModelCodec
             How the tracker's models are rebuilt.
+        version : str, optional
+            The tracker's current version: a model trained by another is
+            stale, left out with one :class:`StaleFileWarning`. None accepts
+            any version.
 
         Returns
         -------
@@ -1075,18 +1253,21 @@ class Store:
         """
         if not isinstance(codec, ModelCodec):
             raise TypeError(f"codec must be a ModelCodec, got {type(codec).__name__}")
+        if version is not None:
+            version = _check_version(version)
         models_dir = self.models_dir(config)
         if not models_dir.is_dir():
             return {}
         key = config.training_key()
+        want = _ANY_VERSION if version is None else version
         found = {}
         for s, r in keys:
             path = models_dir / _model_name(tracker, s, r)
-            got = self.read_arrays(path.relative_to(self._root), _MODEL_KIND,
-                                   _binding(key, tracker, s, r), version=_MODEL_VERSION)
-            if got is None:
+            got = self._read_archive(path, _MODEL_KIND, _MODEL_VERSION)
+            if got is None or not self._bound(path, got[0].get("binding"),
+                                              _binding(key, tracker, s, r), want):
                 continue
-            arrays, meta = got
+            meta = got[0].get("meta")
             if not (isinstance(meta, dict) and set(meta) == {"codec", "model", "info"}
                     and isinstance(meta["info"], dict)):
                 self._damaged(path, "has a malformed description")
@@ -1096,16 +1277,18 @@ class Store:
                               f"{codec.name!r}")
                 continue
             try:
-                model = codec.decode(arrays, meta["model"])
+                model = codec.decode(got[1], meta["model"])
             except (ValueError, TypeError, KeyError, IndexError) as exc:
                 self._damaged(path, f"cannot be rebuilt by the {codec.name!r} codec ({exc})")
                 continue
             found[(s, r)] = Trained(model, meta["info"])
+        if version is not None:
+            self._warn_stale("trained models", tracker, version)
         return found
 
     def save_models(self, config: ExperimentConfig, tracker: str,
                     trained: Mapping[tuple[int, int], Trained | tuple[dict, dict, dict]],
-                    codec: ModelCodec = PLAIN_DATA) -> None:
+                    codec: ModelCodec = PLAIN_DATA, *, version: str) -> None:
         """Write trained models atomically, one file each.
 
         Parameters
@@ -1119,9 +1302,12 @@ class Store:
             meta, info)}`` already encoded by ``codec``.
         codec : ModelCodec
             How the tracker's models are encoded.
+        version : str
+            The version of the tracker that trained them (it binds each model).
         """
         if not isinstance(codec, ModelCodec):
             raise TypeError(f"codec must be a ModelCodec, got {type(codec).__name__}")
+        version = _check_version(version)
         if not trained:
             return
         key = config.training_key()
@@ -1133,8 +1319,8 @@ class Store:
             else:
                 arrays, meta, info = t
             self.write_arrays((models_dir / _model_name(tracker, s, r)).relative_to(self._root),
-                              _MODEL_KIND, _binding(key, tracker, s, r), arrays,
-                              {"codec": codec.name, "model": meta, "info": info},
+                              _MODEL_KIND, {**_binding(key, tracker, s, r), "version": version},
+                              arrays, {"codec": codec.name, "model": meta, "info": info},
                               version=_MODEL_VERSION)
 
     # ----------------------------------------------------------- outputs
@@ -1154,7 +1340,7 @@ class Store:
             together when the ``with`` block ends without an exception, and
             thrown away otherwise.
         """
-        self._check_open()
+        self._check_writable()
         return Commit(self, command)
 
     def manifest(self, command: str) -> dict | None:
@@ -1173,6 +1359,62 @@ class Store:
         _check_command(command)
         return self.read_json(f"{command}.manifest.json", _MANIFEST_KIND,
                               {"command": command}, version=_MANIFEST_VERSION)
+
+    def read_output(self, command: str, name: str) -> bytes:
+        """One output of a command's last commit, checked against the commit's manifest.
+
+        Parameters
+        ----------
+        command : str
+            The command's name (``"reproduce"``, ``"variants"`` ...).
+        name : str
+            The output's file name (e.g. ``"summary.json"``).
+
+        Returns
+        -------
+        bytes
+            The file's content, whose SHA-256 digest and size are the
+            manifest's.
+
+        Raises
+        ------
+        FileNotFoundError
+            When the folder holds no manifest of ``command`` (the command
+            never finished here), the manifest lists no ``name``, the file is
+            missing, or the commit was interrupted while its outputs were
+            moved into place.
+        DamagedFileError
+            When the file or the manifest is damaged (edited, truncated, of
+            another command); nothing is recomputed.
+        """
+        import hashlib
+
+        _check_command(command)
+        if not isinstance(name, str) or not name or Path(name).name != name:
+            raise ValueError(f"name must be a plain file name, got {name!r}")
+        self._check_open()
+        root = str(self._root)
+        if (self._root / f".commit-{command}").is_dir():
+            raise FileNotFoundError(
+                f"{root!r}: the last {command} commit was interrupted while its outputs were "
+                "moved into place; open the folder for writing once (run a mentaltrack "
+                "command on it, or Store.open) to finish it")
+        man = self.manifest(command)
+        if man is None:
+            raise FileNotFoundError(f"{root!r} holds no {command}.manifest.json: `{command}` "
+                                    "has not finished writing its outputs there")
+        files = man.get("files") if isinstance(man, dict) else None
+        facts = files.get(name) if isinstance(files, dict) else None
+        if not isinstance(facts, dict):
+            raise FileNotFoundError(f"{root!r}: the {command} manifest lists no {name!r}")
+        p = self._root / name
+        if not p.is_file():
+            raise FileNotFoundError(f"{str(p)!r} is missing (the {command} manifest lists it)")
+        data = p.read_bytes()
+        if hashlib.sha256(data).hexdigest() != facts.get("sha256"):
+            raise DamagedFileError(f"{p}: does not match the digest in {command}.manifest.json "
+                                   "(edited or damaged since the command wrote it)")
+        return data
 
     def verify_outputs(self, command: str) -> tuple[str, ...]:
         """The outputs of a command that do not match its manifest.
@@ -1224,6 +1466,26 @@ def _check_config(config: Any) -> ExperimentConfig:
     if not isinstance(config, ExperimentConfig):
         raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
     return config
+
+
+def _check_version(version: Any) -> str:
+    if not isinstance(version, str) or not version:
+        raise TypeError(f"version must be a non-empty str (the tracker's TrackerSpec.version), "
+                        f"got {version!r:.80}")
+    return version
+
+
+def _check_versions(versions: Any, trackers: set) -> dict:
+    """``versions`` as a dict of tracker name to a version str, covering ``trackers``."""
+    if not isinstance(versions, Mapping) or not all(
+            isinstance(v, str) and v for v in versions.values()):
+        raise TypeError(f"versions must map tracker names to version strings, got "
+                        f"{versions!r:.200}")
+    missing = sorted(set(trackers) - set(versions))
+    if missing:
+        raise ValueError(f"versions must give the version of every tracker, got none for "
+                         f"{missing}")
+    return dict(versions)
 
 
 def _binding(key: str, tracker: str, stage_: int, run: int) -> dict:
