@@ -449,8 +449,10 @@ entry("TrackerSpec", _dc("mentaltrack.tasks.TrackerSpec"),
        "build": lambda v: [("int", 3, TypeError)],
        "train": lambda v: [("int", 3, TypeError)],
        "check": lambda v: [("int", 3, TypeError)],
-       "codec": lambda v: [("str", "pickle", TypeError)]},
-      optional=("train", "check", "codec"))
+       "codec": lambda v: [("str", "pickle", TypeError)],
+       "version": lambda v: [("empty", "", TypeError), ("int", 3, TypeError),
+                             ("newline", "1\n2", TypeError)]},
+      optional=("train", "check", "codec", "version"))
 entry("RunRecord.from_json", lambda k: _tasks().RunRecord.from_json(**k),
       lambda: {"text": _record_json()},
       {"text": lambda v: [("bytes", b"{}", TypeError), ("list", "[1]", ValueError),
@@ -461,8 +463,42 @@ entry("Store.open", lambda k: _store_mod().Store.open(**k), lambda: {"out": _tmp
       {"out": lambda v: [("file", _a_file(), ValueError), ("int", 3, TypeError),
                          ("empty", "", ValueError)],
        "timeout": lambda v: [("negative", -1.0, ValueError), ("str", "1", TypeError),
-                             ("nan", NAN, ValueError)]},
-      optional=("timeout",))
+                             ("nan", NAN, ValueError)],
+       "readonly": "bool"},
+      optional=("timeout", "readonly"))
+entry("Store.open(readonly=True)",
+      lambda k: _store_mod().Store.open(**k, readonly=True).close(),
+      lambda: {"out": _reproduced()},
+      {"out": lambda v: [("file", _a_file(), ValueError), ("int", 3, TypeError),
+                         ("empty", "", ValueError), ("missing", _tmp() / "nope",
+                                                    FileNotFoundError)]})
+entry("Store.read_output",
+      lambda k: _read_store().read_output(**k),
+      lambda: {"command": "reproduce", "name": "summary.json"},
+      {"command": lambda v: [("spaces", "re produce", ValueError), ("int", 3, ValueError)],
+       "name": lambda v: [("a path", "runs/x.json", ValueError), ("int", 3, TypeError),
+                          ("not listed", "nothing.txt", FileNotFoundError)]})
+entry("ExperimentResult.load", lambda k: _tasks().ExperimentResult.load(**k),
+      lambda: {"out": _reproduced()},
+      {"out": lambda v: [("file", _a_file(), ValueError), ("int", 3, TypeError),
+                         ("missing", _tmp() / "nope", FileNotFoundError),
+                         ("not a folder of reproduce", _tmp(), FileNotFoundError)],
+       "config": lambda v: [("str", "quick", TypeError), ("dict", {"runs": 1}, TypeError)]},
+      optional=("config",), message={"out": "out"})
+entry("ExperimentResult.from_records", lambda k: _tasks().ExperimentResult.from_records(**k),
+      lambda: {"config": _cfg(), "records": _tasks().ExperimentResult.load(
+          _reproduced()).records},
+      {"config": "object",
+       "records": lambda v: [("not records", [1], TypeError), ("too few", (), ValueError)],
+       "seconds": "nonnegative",
+       "versions": lambda v: [("list", [1], TypeError), ("int values", {"ekf": 1}, TypeError)]},
+      optional=("seconds", "versions"))
+entry("stage_number", lambda k: __import__("mentaltrack.tasks.results", fromlist=["x"]
+                                           ).stage_number(**k),
+      lambda: {"stage": "stage3"},
+      {"stage": lambda v: [("bool", True, TypeError), ("float", 1.5, TypeError),
+                           ("none", None, TypeError), ("bad key", "Stage3", ValueError),
+                           ("digits only", "3", ValueError)]})
 entry("ModelCodec", _dc("mentaltrack.tasks.store.ModelCodec"),
       lambda: {"name": "x", "encode": lambda m: ({}, {}), "decode": lambda a, m: None},
       {"name": lambda v: [("empty", "", TypeError), ("int", 3, TypeError)],
@@ -542,6 +578,20 @@ def _store_mod() -> Any:
     import mentaltrack.tasks.store as store
 
     return store
+
+
+@functools.cache
+def _reproduced() -> Path:
+    """A folder of ``reproduce`` (EKF, one run, stage 3)."""
+    out = _tmp() / "reproduced"
+    _tasks().reproduce(_cfg(), out, n_jobs=1)
+    return out
+
+
+@functools.cache
+def _read_store() -> Any:
+    """A read-only store of :func:`_reproduced` (kept open for the session)."""
+    return _store_mod().Store.open(_reproduced(), readonly=True)
 
 
 def _cfg(**changes: Any) -> Any:

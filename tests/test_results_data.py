@@ -167,6 +167,8 @@ def test_a_four_cup_result_has_four_rows_per_location(tmp_path):
                   labels=("A", "B", "C", "D"), target=1)
     cfg = small(runs=1, trackers=("dr",), stages=(3,), scene=scene)
     reproduce(cfg, tmp_path, specs=SPECS, n_jobs=1)
+    # its records are reused (they were recomputed, as damaged, when read for 3 cups)
+    assert run_experiment(cfg, tmp_path, specs=SPECS, n_jobs=1).computed == ()
     frame = ExperimentResult.load(tmp_path).to_frame()
     assert len(frame) == 20 * 4 and set(frame.label) == {"A", "B", "C", "D"}
     assert frame[frame.target].cup.unique().tolist() == [1]

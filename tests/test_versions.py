@@ -375,3 +375,8 @@ def test_a_read_only_store_writes_nothing_and_refuses_writes(tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         Store.open(tmp_path / "nowhere", readonly=True)
     assert not (tmp_path / "nowhere").exists()
+
+
+def test_code_version_refuses_what_is_not_code():
+    with pytest.raises(TypeError, match="args must be callables .* at position 1"):
+        code_version(build_dr, 3)

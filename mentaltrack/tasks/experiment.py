@@ -512,10 +512,12 @@ def run_experiment(
     ``s = 0`` for all at once): a rerun trains only what is missing, and
     variants that differ only in the test share their training. A damaged
     record or model is recomputed with a
-    :class:`~mentaltrack.tasks.store.DamagedFileWarning`. The keys cover the
-    configuration and the library's version, not the code: after changing a
-    tracker's code, use a fresh ``out`` (or delete ``out/runs`` and
-    ``out/models``). Worker processes exit when the calling process dies.
+    :class:`~mentaltrack.tasks.store.DamagedFileWarning`. Records and models
+    are bound to the tracker's :attr:`TrackerSpec.version
+    <mentaltrack.tasks.TrackerSpec.version>` (by default, for a user's
+    tracker, a hash of its code): those of another version are recomputed,
+    with one :class:`~mentaltrack.tasks.store.StaleFileWarning` per tracker.
+    Worker processes exit when the calling process dies.
     """
     t0 = time.perf_counter()
     available, n_jobs = _check_arguments(config, out, specs, n_jobs, backend, progress)

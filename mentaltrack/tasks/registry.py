@@ -466,7 +466,7 @@ def code_version(*args: Any) -> str:
     ----------
     *args : callable
         The objects whose code is named: functions, lambdas, classes,
-        methods, :func:`functools.partial` objects, callable instances.
+        methods, ``functools.partial`` objects, callable instances.
 
     Returns
     -------
@@ -485,7 +485,7 @@ def code_version(*args: Any) -> str:
     arguments, a bound method's function and class (and the constant
     attributes of its instance, as of a callable instance). Of each it reads:
 
-    1. the source (:func:`inspect.getsource`), when it can be found: a
+    1. the source (``inspect.getsource``), when it can be found: a
        module's file, or a notebook cell (IPython keeps the cells' text);
     2. otherwise the compiled code: the bytecode, names and constants of a
        function's code object, recursively (a function whose source cannot
@@ -501,6 +501,10 @@ def code_version(*args: Any) -> str:
     by value; mutable data (lists, dicts, arrays) does not, since the
     experiment may mutate it. A walk stops after 256 objects.
     """
+    for i, obj in enumerate(args):
+        if not callable(obj):
+            raise TypeError(f"args must be callables (functions, classes, methods ...), got "
+                            f"{type(obj).__name__} at position {i}")
     text = "\n\x00".join(_code_parts(args))
     return "source-" + hashlib.sha256(text.encode("utf-8", "backslashreplace")).hexdigest()[:16]
 

@@ -144,9 +144,20 @@ class ExperimentResult:
         """
         if not isinstance(config, ExperimentConfig):
             raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
+        from mentaltrack.dynamics._validation import check_nonnegative
+
+        seconds = check_nonnegative("seconds", seconds)
+        if versions is not None and not (isinstance(versions, Mapping) and all(
+                isinstance(v, str) or v is None for v in versions.values())):
+            raise TypeError(f"versions must map tracker names to version strings (or None), "
+                            f"got {versions!r:.200}")
+        if isinstance(records, (str, bytes)) or not isinstance(records, Iterable):
+            raise TypeError(f"records must be an iterable of RunRecord, got "
+                            f"{type(records).__name__}")
         records = tuple(records)
         if not all(isinstance(r, RunRecord) for r in records):
-            raise TypeError("records must be RunRecord objects")
+            raise TypeError("records must be RunRecord objects, got "
+                            f"{sorted({type(r).__name__ for r in records})}")
         wanted = [(n, k, r) for n in config.trackers for k in config.stages
                   for r in range(config.runs)]
         got = [(r.tracker, r.stage, r.run) for r in records]
@@ -166,7 +177,7 @@ class ExperimentResult:
                     n_cups=scene.n_cups,
                 )
         return cls(config=config, records=records, summaries=summaries,
-                   computed=tuple(tuple(c) for c in computed), seconds=float(seconds),
+                   computed=tuple(tuple(c) for c in computed), seconds=seconds,
                    versions=dict(versions or {}))
 
     def record(self, tracker: str, stage: int, run: int) -> RunRecord:
@@ -311,7 +322,7 @@ class ExperimentResult:
         -------
         pandas.DataFrame
             ``len(records) * n_locations * n_cups`` rows, in the order of
-            :attr:`records`, then locations, then cups, with the columns
+            ``records``, then locations, then cups, with the columns
             (:attr:`FRAME_COLUMNS`):
 
             - ``tracker`` (str), ``stage`` (int, the number: ``3``, not

@@ -23,16 +23,22 @@ read with ``allow_pickle=False``, and a model is rebuilt from its arrays and
 JSON by the :class:`ModelCodec` of the tracker that trained it.
 
 Every record and model carries a SHA-256 digest of its whole content and its
-*binding*: the configuration key, tracker, stage and run it belongs to. On
-reading, a file that is unreadable, not UTF-8, not the expected JSON or
-archive, of another format, fails its digest, is bound to another (key,
-tracker, stage, run), or whose content does not fit the configuration (e.g. a
-``chosen`` of the wrong length), is *damaged*: it is reported with one
-:class:`DamagedFileWarning` naming it and recomputed, never used and never a
-crash. Something that is not a regular file in a record's or model's place (a
-folder, say) is moved aside to ``<name>.damaged`` first. The digests detect
-damage and mix-ups, not a forger who recomputes them; since nothing is
-unpickled, a forged file can change numbers but cannot run code.
+*binding*: the configuration key, tracker, stage and run it belongs to, and
+the version of the tracker that computed it. On reading, a file that is
+unreadable, not UTF-8, not the expected JSON or archive, of another format,
+fails its digest, is bound to another (key, tracker, stage, run), or whose
+content does not fit the configuration (e.g. a ``chosen`` of the wrong
+length), is *damaged*: it is reported with one :class:`DamagedFileWarning`
+naming it and recomputed, never used and never a crash. Something that is
+not a regular file in a record's or model's place (a folder, say) is moved
+aside to ``<name>.damaged`` first. One bound to the same run by another
+version of its tracker is *stale*: recomputed too, with one
+:class:`StaleFileWarning` per tracker. A store opened to read only
+(:meth:`Store.open` with ``readonly=True``) writes nothing, shares the lock
+with other readers, and raises :class:`DamagedFileError` instead of
+recomputing. The digests detect damage and mix-ups, not a forger who
+recomputes them; since nothing is unpickled, a forged file can change numbers
+but cannot run code.
 
 Every file is written atomically (:func:`atomic_write`: a temporary file in
 the same folder, flushed, then ``os.replace``), so an interrupted run never
@@ -787,8 +793,10 @@ class Store:
         if not isinstance(readonly, (bool, np.bool_)):
             raise TypeError(f"readonly must be a bool, got {readonly!r}")
         if readonly:
-            if not isinstance(out, (str, os.PathLike)) or not str(out):
+            if not isinstance(out, (str, os.PathLike)):
                 raise TypeError(f"out must be a path, got {type(out).__name__} {out!r}")
+            if not str(out):
+                raise ValueError("out must be a folder, got ''")
             root = Path(out)
             if not root.exists():
                 raise FileNotFoundError(f"out must be an existing folder to read, got "
@@ -1031,7 +1039,10 @@ class Store:
         return False
 
     def _warn_stale(self, what: str, tracker: str, version: str) -> None:
-        """One :class:`StaleFileWarning` for the stale files noted since the last call."""
+        """One :class:`StaleFileWarning` for the stale files noted since the last call.
+
+        ``what`` names one file (``"record"``), pluralised when there are more.
+        """
         stale, self._stale = self._stale, []
         if not stale:
             return
@@ -1039,8 +1050,10 @@ class Store:
                         for _, v in stale}, key=str)
         folders = sorted({str(f.parent) for f, _ in stale})
         warnings.warn(StaleFileWarning(
-            f"{', '.join(folders)}: {len(stale)} {what} of tracker {tracker!r} were written by "
-            f"its version {', '.join(found)}, not the current {version!r}; they are recomputed"
+            f"{', '.join(folders)}: {len(stale)} {what}{'s' if len(stale) > 1 else ''} of tracker "
+            f"{tracker!r} {'were' if len(stale) > 1 else 'was'} written by its version "
+            f"{', '.join(found)}, not the current {version!r}; "
+            f"{'they are' if len(stale) > 1 else 'it is'} recomputed"
         ), stacklevel=3)
 
     def write_arrays(self, path: str | os.PathLike, kind: str, binding: Mapping[str, Any],
@@ -1147,7 +1160,7 @@ class Store:
             mine = [w for w in wanted if w[0] == tracker]
             found.update({w: rec for w, (rec, _) in self._records(config, mine, want).items()})
             if versions is not None:
-                self._warn_stale("records", tracker, versions[tracker])
+                self._warn_stale("record", tracker, versions[tracker])
         return found
 
     def read_records(self, config: ExperimentConfig, wanted: Iterable[tuple[str, int, int]]
@@ -1283,7 +1296,7 @@ class Store:
                 continue
             found[(s, r)] = Trained(model, meta["info"])
         if version is not None:
-            self._warn_stale("trained models", tracker, version)
+            self._warn_stale("trained model", tracker, version)
         return found
 
     def save_models(self, config: ExperimentConfig, tracker: str,
@@ -1390,7 +1403,9 @@ class Store:
         import hashlib
 
         _check_command(command)
-        if not isinstance(name, str) or not name or Path(name).name != name:
+        if not isinstance(name, str):
+            raise TypeError(f"name must be a file name (str), got {type(name).__name__}")
+        if not name or Path(name).name != name:
             raise ValueError(f"name must be a plain file name, got {name!r}")
         self._check_open()
         root = str(self._root)
