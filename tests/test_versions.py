@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 from test_experiment import SPECS, DeadReckoner, build_dr, small
 
-from mentaltrack.tasks import registry
+from mentaltrack.tasks import experiment, registry
 from mentaltrack.tasks.experiment import run_experiment
 from mentaltrack.tasks.registry import TrackerSpec, code_version, tracker_specs
 from mentaltrack.tasks.store import DamagedFileWarning, StaleFileWarning, Store
@@ -128,12 +128,13 @@ def test_editing_a_user_tracker_between_two_runs_recomputes_its_runs(tmp_path, u
     assert mod.SPEC.version != old_version
     edited, warned = _run(cfg, out, {"mine": mod.SPEC, "dr": SPECS["dr"]})
     assert set(edited.computed) == {("mine", k, r) for k in (1, 3) for r in range(2)}
-    assert len(warned) == 2, [str(w.message) for w in warned]  # one for records, one for models
-    assert all(issubclass(w.category, StaleFileWarning) for w in warned)
-    text = [str(w.message) for w in warned]
-    assert "4 records of tracker 'mine'" in text[0] and str(out) in text[0]
-    assert old_version in text[0] and mod.SPEC.version in text[0]
-    assert "trained models of tracker 'mine'" in text[1]
+    assert len(warned) == 1, [str(w.message) for w in warned]  # one line for the tracker
+    assert issubclass(warned[0].category, StaleFileWarning)
+    text = str(warned[0].message)
+    # stages 1 and 3 tested, 1, 2 and 3 trained (the staged curriculum), 2 runs
+    assert "4 records and 6 trained models of tracker 'mine' were written" in text
+    assert str(out / "runs" / cfg.key()) in text and str(out / "models") in text
+    assert old_version in text and mod.SPEC.version in text
     # the stale cache would have been wrong science: stage 3 is no longer allocentric
     assert first.summaries["mine"][3].correct.mean > 0.9
     assert edited.summaries["mine"][3].correct.mean < 0.6
@@ -150,7 +151,8 @@ def test_editing_only_the_trainer_s_constant_trains_again(tmp_path, user_module)
     first, _ = _run(cfg, tmp_path, {"mine": mod.SPEC})
     mod = user_module("user_tracker_gain_i15", gain=0.25)
     second, warned = _run(cfg, tmp_path, {"mine": mod.SPEC})
-    assert second.computed == (("mine", 3, 0),) and len(warned) == 2
+    assert second.computed == (("mine", 3, 0),) and len(warned) == 1
+    assert "1 record and 3 trained models of tracker 'mine'" in str(warned[0].message)
     assert second.records[0].training != first.records[0].training or \
         second.summaries["mine"][3].correct.mean < first.summaries["mine"][3].correct.mean
 
@@ -164,7 +166,9 @@ def test_a_library_tracker_s_version_bump_recomputes_only_it(tmp_path, monkeypat
     assert tracker_specs()["ekf"].version == "2"
     res, warned = _run(cfg, tmp_path, {"dr": SPECS["dr"]})
     assert res.computed == (("ekf", 3, 0),)
-    assert len(warned) == 1 and "version '1', not the current '2'" in str(warned[0].message)
+    assert len(warned) == 1
+    assert "1 record of tracker 'ekf' was written by its version '1', not the current '2'; it " \
+        "is recomputed" in str(warned[0].message)
 
 
 def test_records_written_before_versions_are_stale(tmp_path):
@@ -380,3 +384,31 @@ def test_a_read_only_store_writes_nothing_and_refuses_writes(tmp_path):
 def test_code_version_refuses_what_is_not_code():
     with pytest.raises(TypeError, match="args must be callables .* at position 1"):
         code_version(build_dr, 3)
+
+
+def test_many_training_batches_still_give_one_warning(tmp_path, user_module):
+    """16 runs in 2 jobs: the models are loaded in two batches, the warning is one."""
+    cfg = small(runs=16, trackers=("mine",), stages=(3,))
+    mod = user_module("user_tracker_batches_i15", gain=1.0)
+    run_experiment(cfg, tmp_path, specs={"mine": mod.SPEC}, n_jobs=1)
+    mod = user_module("user_tracker_batches_i15", gain=0.5)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = run_experiment(cfg, tmp_path, specs={"mine": mod.SPEC}, n_jobs=2,
+                             backend="threading")
+    stale = [w for w in caught if issubclass(w.category, StaleFileWarning)]
+    assert len(res.computed) == 16 and len(stale) == 1
+    assert "16 records and 48 trained models" in str(stale[0].message)
+    assert len(experiment._chunks(list(range(16)), 2)) == 2  # two batches were loaded
+
+
+def test_the_stale_warning_comes_before_any_work(tmp_path, user_module):
+    cfg = small(runs=1, trackers=("mine",), stages=(3,))
+    mod = user_module("user_tracker_before_i15")
+    run_experiment(cfg, tmp_path, specs={"mine": mod.SPEC}, n_jobs=1)
+    mod = user_module("user_tracker_before_i15", step="raise RuntimeError('an edit that fails')")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(RuntimeError, match="an edit that fails"):
+            run_experiment(cfg, tmp_path, specs={"mine": mod.SPEC}, n_jobs=1)
+    assert [issubclass(w.category, StaleFileWarning) for w in caught] == [True]

@@ -538,11 +538,6 @@ def _sweep(
 ) -> ExperimentResult:
     """The sweep of :func:`run_experiment`, its arguments checked."""
     wanted = [(n, k, r) for n in config.trackers for k in config.stages for r in range(config.runs)]
-    done: dict = {}
-    if store is not None:
-        done = store.load_records(config, wanted,
-                                  {n: available[n].version for n in config.trackers})
-    missing = [w for w in wanted if w not in done]
 
     import joblib
     from tqdm import tqdm
@@ -550,30 +545,39 @@ def _sweep(
     ctx = joblib.parallel_config(backend=backend) if backend is not None else nullcontext()
     computed: list[tuple[str, int, int]] = []
     caller = os.getpid()
+    # stale records and models: one warning per tracker, before any work
+    loading = nullcontext() if store is None else store.batch_stale_warnings()
     with ctx:
-        jobs_n = n_jobs if n_jobs is not None else -1
+        with loading:
+            done: dict = {}
+            if store is not None:
+                done = store.load_records(config, wanted,
+                                          {n: available[n].version for n in config.trackers})
+            missing = [w for w in wanted if w not in done]
+            jobs_n = n_jobs if n_jobs is not None else -1
+            width = max(1, int(joblib.effective_n_jobs(jobs_n)))
+            tasks = []
+            training: list[str] = []  # one entry per training batch still running
+            for name in config.trackers:
+                spec = available[name]
+                mine = [(k, r) for (n, k, r) in missing if n == name]
+                if not mine:
+                    continue
+                if spec.train is None:
+                    tasks += [joblib.delayed(_test_one)(config, spec, k, r, caller)
+                              for k, r in mine]
+                else:
+                    runs = sorted({r for _, r in mine})
+                    for chunk in _chunks(runs, width):
+                        want = tuple((k, r) for k, r in mine if r in chunk)
+                        keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
+                        cached = ({} if store is None else
+                                  store.load_models(config, name, keys, spec.model_codec,
+                                                    version=spec.version))
+                        tasks.append(joblib.delayed(_train_and_test)(config, spec, want, cached,
+                                                                     caller))
+                        training.append(name)
         parallel = joblib.Parallel(n_jobs=jobs_n, return_as="generator_unordered")
-        width = max(1, int(joblib.effective_n_jobs(jobs_n)))
-        tasks = []
-        training: list[str] = []  # one entry per training batch still running
-        for name in config.trackers:
-            spec = available[name]
-            mine = [(k, r) for (n, k, r) in missing if n == name]
-            if not mine:
-                continue
-            if spec.train is None:
-                tasks += [joblib.delayed(_test_one)(config, spec, k, r, caller) for k, r in mine]
-            else:
-                runs = sorted({r for _, r in mine})
-                for chunk in _chunks(runs, width):
-                    want = tuple((k, r) for k, r in mine if r in chunk)
-                    keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
-                    cached = ({} if store is None else
-                              store.load_models(config, name, keys, spec.model_codec,
-                                                version=spec.version))
-                    tasks.append(joblib.delayed(_train_and_test)(config, spec, want, cached,
-                                                                 caller))
-                    training.append(name)
         with tqdm(total=len(missing), desc="mentaltrack runs", unit="run",
                   disable=not progress, leave=False) as bar:
             if training:

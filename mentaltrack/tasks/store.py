@@ -54,6 +54,7 @@ manifest present means every output it lists is of the same commit
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -63,7 +64,7 @@ import tempfile
 import threading
 import warnings
 import weakref
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -751,6 +752,7 @@ class Store:
         self._finalizer = weakref.finalize(self, _FolderLock.release, lock_key)
         self._configs: set[str] = set()  # configuration keys whose config.json is checked
         self._stale: list[tuple[Path, Any]] = []  # (file, its version) left out as stale
+        self._stale_batch: dict | None = None  # tracker -> what to report, in a batch
 
     @classmethod
     def open(cls, out: str | os.PathLike, *, timeout: float | None = 0.0,
@@ -1039,22 +1041,46 @@ class Store:
         return False
 
     def _warn_stale(self, what: str, tracker: str, version: str) -> None:
-        """One :class:`StaleFileWarning` for the stale files noted since the last call.
+        """Report the stale files noted since the last call: one :class:`StaleFileWarning`.
 
-        ``what`` names one file (``"record"``), pluralised when there are more.
+        ``what`` names one file (``"record"``). Within :meth:`batch_stale_warnings`
+        the report waits for the end of the block.
         """
         stale, self._stale = self._stale, []
         if not stale:
             return
-        found = sorted({"none (an older mentaltrack)" if v is None else repr(v)
-                        for _, v in stale}, key=str)
-        folders = sorted({str(f.parent) for f, _ in stale})
-        warnings.warn(StaleFileWarning(
-            f"{', '.join(folders)}: {len(stale)} {what}{'s' if len(stale) > 1 else ''} of tracker "
-            f"{tracker!r} {'were' if len(stale) > 1 else 'was'} written by its version "
-            f"{', '.join(found)}, not the current {version!r}; "
-            f"{'they are' if len(stale) > 1 else 'it is'} recomputed"
-        ), stacklevel=3)
+        batch = {} if self._stale_batch is None else self._stale_batch
+        entry = batch.setdefault(tracker, {"counts": {}, "found": set(), "folders": set(),
+                                           "version": version})
+        entry["counts"][what] = entry["counts"].get(what, 0) + len(stale)
+        entry["found"].update(v for _, v in stale)
+        entry["folders"].update(str(f.parent) for f, _ in stale)
+        if self._stale_batch is None:
+            _emit_stale(batch)
+
+    @contextlib.contextmanager
+    def batch_stale_warnings(self) -> Iterator[Store]:
+        """A block whose stale files are reported at its end, once per tracker.
+
+        :func:`~mentaltrack.tasks.run_experiment` loads a tracker's records and
+        then its models in several batches; within this block they give one
+        :class:`StaleFileWarning` per tracker, naming every count (``"4 records
+        and 6 trained models of tracker 'mine' ..."``).
+
+        Yields
+        ------
+        Store
+            This store.
+        """
+        if self._stale_batch is not None:  # nested: the outer block reports
+            yield self
+            return
+        self._stale_batch = {}
+        try:
+            yield self
+        finally:
+            batch, self._stale_batch = self._stale_batch, None
+            _emit_stale(batch)
 
     def write_arrays(self, path: str | os.PathLike, kind: str, binding: Mapping[str, Any],
                      arrays: Mapping[str, np.ndarray], meta: Any, *, version: int = 1) -> None:
@@ -1481,6 +1507,22 @@ def _check_config(config: Any) -> ExperimentConfig:
     if not isinstance(config, ExperimentConfig):
         raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
     return config
+
+
+def _emit_stale(batch: Mapping[str, dict]) -> None:
+    """One :class:`StaleFileWarning` per tracker of a batch of stale files."""
+    for tracker, e in batch.items():
+        total = sum(e["counts"].values())
+        counts = " and ".join(f"{n} {what}{'s' if n > 1 else ''}"
+                              for what, n in e["counts"].items())
+        found = sorted({"none (an older mentaltrack)" if v is None else repr(v)
+                        for v in e["found"]}, key=str)
+        many = total > 1
+        warnings.warn(StaleFileWarning(
+            f"{', '.join(sorted(e['folders']))}: {counts} of tracker {tracker!r} "
+            f"{'were' if many else 'was'} written by its version {', '.join(found)}, not the "
+            f"current {e['version']!r}; {'they are' if many else 'it is'} recomputed"
+        ), stacklevel=4)
 
 
 def _check_version(version: Any) -> str:
