@@ -203,6 +203,12 @@ def test_both_stage_forms_are_accepted_where_a_stage_is_taken(folder):
             stage_number(bad)
     with pytest.raises(KeyError, match="no summary"):
         result.stage_summary("dr", "stage9")
+    from mentaltrack.tasks.figures import figure_caption
+
+    assert figure_caption(result, "view", tracker="dr", stage="stage3") == \
+        figure_caption(result, "view", tracker="dr", stage=3)
+    with pytest.raises(ValueError, match="stage must be one of"):
+        figure_caption(result, "view", tracker="dr", stage="stage4")
 
 
 # ------------------------------------------------------- without summary.json

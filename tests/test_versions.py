@@ -376,6 +376,10 @@ def test_a_read_only_store_writes_nothing_and_refuses_writes(tmp_path):
         with pytest.raises(FileNotFoundError, match="holds no reproduce.manifest.json"):
             store.read_output("reproduce", "summary.json")
     assert _folder_bytes(tmp_path) == before
+    (tmp_path / ".mentaltrack.lock").unlink()  # a copy without its hidden files
+    with Store.open(tmp_path, readonly=True) as store:
+        assert len(store.read_records(cfg, [("dr", 3, 0)])) == 1
+    assert not (tmp_path / ".mentaltrack.lock").exists()  # a reader creates nothing
     with pytest.raises(FileNotFoundError, match="does not exist"):
         Store.open(tmp_path / "nowhere", readonly=True)
     assert not (tmp_path / "nowhere").exists()

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from mentaltrack.tasks.results import ExperimentResult
+from mentaltrack.tasks.results import ExperimentResult, stage_number
 from mentaltrack.tasks.store import atomic_write
 
 __all__ = [
@@ -114,9 +114,15 @@ def _pick(result: ExperimentResult, tracker: str | None) -> str:
 
 
 def _pick_stage(result: ExperimentResult, stage: Any) -> int:
-    if isinstance(stage, bool) or stage not in result.config.stages:
-        raise ValueError(f"stage must be one of {result.config.stages}, got {stage!r}")
-    return int(stage)
+    """The stage as its number (``3`` or ``"stage3"``), one of the result's stages."""
+    try:
+        k = stage_number(stage)
+    except (TypeError, ValueError):
+        k = None
+    if k is None or k not in result.config.stages:
+        raise ValueError(f"stage must be one of {result.config.stages} (or 'stage<k>'), got "
+                         f"{stage!r}")
+    return k
 
 
 def _target_axes(ax: Any, width: float, height: float) -> tuple[Any, Any]:
@@ -241,8 +247,9 @@ def figure_view(
     ----------
     result : ExperimentResult
         An experiment's result.
-    stage : int
-        The stage at whose end the test was run (1 for figure 6, 3 for figure 7).
+    stage : int or str
+        The stage at whose end the test was run (1 for figure 6, 3 for figure 7;
+        ``"stage3"`` is accepted too).
     tracker : str, optional
         Tracker shown (default :func:`default_tracker`).
     ax : matplotlib.axes.Axes, optional
@@ -377,8 +384,8 @@ def figure_caption(
     tracker : str, optional
         The tracker shown (figures ``choice_rates`` and ``view``; default
         :func:`default_tracker`).
-    stage : int, optional
-        The stage shown (figure ``view``, required there).
+    stage : int or str, optional
+        The stage shown (figure ``view``, required there; ``3`` or ``"stage3"``).
 
     Returns
     -------

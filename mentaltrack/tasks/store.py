@@ -636,16 +636,20 @@ class _FolderLock:
                 entry[1] += 1
                 return key, False
         path = Path(key) / _LOCK_NAME
-        try:
-            fd: int | None = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
-        except OSError as exc:
-            if not shared:
+        fd: int | None = None
+        if shared:  # a reader creates nothing: the folder's lock if it has one, else none
+            for flags in (os.O_RDWR, os.O_RDONLY):
+                try:
+                    fd = os.open(path, flags)
+                    break
+                except OSError:
+                    continue
+        else:
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+            except OSError as exc:
                 raise ValueError(f"out must be a writable folder: cannot open its lock "
                                  f"{str(path)!r} ({exc.strerror or exc})") from None
-            try:  # a reader of a read-only folder: its lock if it has one, else none
-                fd = os.open(path, os.O_RDONLY)
-            except OSError:
-                fd = None
         deadline = None if timeout is None else time.monotonic() + timeout
         while fd is not None:
             if _try_lock(fd, shared):
@@ -769,9 +773,11 @@ class Store:
             holds again (the lock counts; only the first open recovers).
         readonly : bool
             Open an existing folder to read it only: the lock is shared (other
-            readers may hold it too, a writer may not), nothing is created,
-            recovered or written, and a damaged or foreign file raises
-            :class:`DamagedFileError` instead of being recomputed.
+            readers may hold it too, a writer may not; a folder without a lock
+            file, such as a copy without its hidden files, is read without
+            one), nothing is created, recovered or written, and a damaged or
+            foreign file raises :class:`DamagedFileError` instead of being
+            recomputed.
 
         Returns
         -------
