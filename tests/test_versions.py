@@ -416,3 +416,37 @@ def test_the_stale_warning_comes_before_any_work(tmp_path, user_module):
         with pytest.raises(RuntimeError, match="an edit that fails"):
             run_experiment(cfg, tmp_path, specs={"mine": mod.SPEC}, n_jobs=1)
     assert [issubclass(w.category, StaleFileWarning) for w in caught] == [True]
+
+
+def test_a_module_edited_on_disk_but_not_reloaded_gets_a_version_of_its_own(tmp_path,
+                                                                              user_module):
+    """The code that runs is the old one: its records must never pass for the new code's."""
+    path = tmp_path / "mods" / "user_tracker_stale_i15.py"
+
+    def spec_of(mod):  # a spec made again from the module's objects in memory
+        return TrackerSpec("mine", build=mod.SPEC.build, train=mod.SPEC.train).version
+
+    cases = {  # an edit of a method's source, of a module constant, of a class attribute
+        "method": (STEP.replace("efference_copy,", "None,"), 1.0, '"mine"'),
+        "constant": (STEP, 0.5, '"mine"'),
+        "class attribute": (STEP, 1.0, '"yours"'),
+    }
+    for what, (step, gain, name) in cases.items():
+        old = user_module("user_tracker_stale_i15")
+        v_old = spec_of(old)
+        path.write_text(USER_TRACKER.format(gain=gain, step=step).replace('"mine"', name, 1))
+        hybrid = spec_of(old)  # the file edited, the old code still running
+        v_new = spec_of(user_module("user_tracker_stale_i15", gain=gain, step=step)
+                        if name == '"mine"' else _reload_as_written(path))
+        assert v_new != v_old, what
+        assert hybrid != v_new, what
+        if what == "constant":  # the source unchanged, the old value runs: the old version
+            assert hybrid == v_old
+        else:  # the source read is new, the code or value that runs old: neither version
+            assert hybrid != v_old
+
+
+def _reload_as_written(path: Path):
+    """Reload the module of ``path`` with the file as it is now."""
+    importlib.invalidate_caches()
+    return importlib.reload(sys.modules[path.stem])

@@ -487,12 +487,18 @@ def code_version(*args: Any) -> str:
 
     1. the source (``inspect.getsource``), when it can be found: a
        module's file, or a notebook cell (IPython keeps the cells' text);
-    2. otherwise the compiled code: the bytecode, names and constants of a
-       function's code object, recursively (a function whose source cannot
-       be read, such as one made by ``exec``); for a class (one defined in a
-       notebook, whose source Python 3.11 cannot find) the source, or
-       else the code, of each of its methods and the values of its plain
-       attributes, by name.
+    2. for a function, also its compiled code -- the bytecode, names and
+       constants of its code object, recursively, not its line numbers --
+       so that a function whose source cannot be read (one made by
+       ``exec``) is still named by its code, and a module edited on disk
+       but not reloaded (the source new, the code that runs old) gets a
+       version of its own, never the new code's; its default values and
+       the constants it names enter by value;
+    3. for a class, also the values of its plain attributes as they are in
+       memory, by name (so a class whose source cannot be found, one
+       defined in a notebook -- Python 3.11 finds no file for ``__main__``
+       -- is still named); its methods are read as functions (their source
+       comes from the notebook's cells).
 
     Library code, modules and objects other than functions and classes are
     named, not read: they are covered by the library's own version (which
@@ -565,20 +571,22 @@ def _describe(obj: Any, queue: deque) -> str:
         for _, v in members:
             if _followable(v):
                 queue.append(v)  # the methods: their source, and what their code uses
-        text = _source(obj)
-        if text is None:  # e.g. a class of a notebook (no file for __main__)
-            text = "\n".join(f"{k} = {_value_text(v)}" for k, v in members
-                             if not (k.startswith("__") and k.endswith("__")))
-        return f"class {_name(obj)}\n{text}"
+        text = _source(obj)  # None for a class of a notebook (no file for __main__)
+        attrs = [f"{k} = {_value_text(v)}" for k, v in members
+                 if not (k.startswith("__") and k.endswith("__"))]  # as they are in memory
+        return "\n".join([f"class {_name(obj)}", "(no source)" if text is None else text,
+                          *attrs])
     constants = []
     for name, value in _references(obj):
         if _followable(value):
             queue.append(value)
         elif name is not None and _is_constant(value):
             constants.append(f"{name} = {_const_text(value)}")
+    # the source, and the compiled code that runs: a module edited on disk but not
+    # reloaded gives a version of its own, neither the old code's nor the new one's
     text = _source(obj)
-    text = _code_text(obj.__code__) if text is None else text
-    return "\n".join([f"function {_name(obj)}", text, *constants])
+    return "\n".join([f"function {_name(obj)}", "(no source)" if text is None else text,
+                      _code_text(obj.__code__), *constants])
 
 
 def _followable(value: Any) -> bool:
@@ -600,8 +608,8 @@ def _references(fn: types.FunctionType) -> Iterator[tuple[str | None, Any]]:
             yield name, cell.cell_contents
         except ValueError:  # an empty cell
             continue
-    for v in fn.__defaults__ or ():
-        yield None, v
+    for i, v in enumerate(fn.__defaults__ or ()):
+        yield f"__defaults__[{i}]", v
     for k, v in sorted((fn.__kwdefaults__ or {}).items()):
         yield k, v
     ret = getattr(fn, "__annotations__", {}).get("return")
