@@ -467,13 +467,16 @@ class ExperimentResult:
                         f"{exc}; give config= to read the records of a run_experiment call"
                     ) from None
                 summary = _summary_json(raw, store.root)
-                config = ExperimentConfig.from_dict(summary["config"])
+                try:
+                    config = ExperimentConfig.from_dict(summary["config"])
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"{os.path.join(store.root, 'summary.json')}: its config "
+                                     f"cannot be read by this mentaltrack ({exc})") from None
             wanted = [(n, k, r) for n in config.trackers for k in config.stages
                       for r in range(config.runs)]
             found = store.read_records(config, wanted)
             runs_dir = store.runs_dir(config)
-        missing = [runs_dir / f"{t}-stage{k}-run{r}.json" for t, k, r in wanted
-                   if (t, k, r) not in found]
+            missing = [store.record_path(config, *w) for w in wanted if w not in found]
         if missing:
             shown = ", ".join(str(p) for p in missing[:3])
             more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""

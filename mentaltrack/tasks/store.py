@@ -883,6 +883,27 @@ class Store:
         """
         return self._root / "runs" / _check_config(config).key()
 
+    def record_path(self, config: ExperimentConfig, tracker: str, stage: int, run: int) -> Path:
+        """Where the record of one (tracker, stage, run) of a configuration is kept.
+
+        Parameters
+        ----------
+        config : ExperimentConfig
+            The configuration.
+        tracker : str
+            Tracker name.
+        stage : int
+            Stage number.
+        run : int
+            Run index.
+
+        Returns
+        -------
+        pathlib.Path
+            ``root/runs/<config.key()>/<tracker>-stage<k>-run<r>.json``.
+        """
+        return self.runs_dir(config) / _record_name(tracker, stage, run)
+
     def models_dir(self, config: ExperimentConfig) -> Path:
         """Folder of a configuration's trained models.
 
