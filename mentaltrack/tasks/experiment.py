@@ -47,7 +47,7 @@ from mentaltrack.tasks.config import (
 from mentaltrack.tasks.protocol import mental_tracking_trip
 from mentaltrack.tasks.registry import BuildContext, TrackerSpec, TrainContext, resolve_specs
 from mentaltrack.tasks.results import ExperimentResult
-from mentaltrack.tasks.scoring import choose, summarise_choices
+from mentaltrack.tasks.scoring import choose
 from mentaltrack.tasks.store import RunRecord, Store, Trained, check_output_dir
 from mentaltrack.trackers.base import MentalTracker
 
@@ -512,10 +512,12 @@ def run_experiment(
     ``s = 0`` for all at once): a rerun trains only what is missing, and
     variants that differ only in the test share their training. A damaged
     record or model is recomputed with a
-    :class:`~mentaltrack.tasks.store.DamagedFileWarning`. The keys cover the
-    configuration and the library's version, not the code: after changing a
-    tracker's code, use a fresh ``out`` (or delete ``out/runs`` and
-    ``out/models``). Worker processes exit when the calling process dies.
+    :class:`~mentaltrack.tasks.store.DamagedFileWarning`. Records and models
+    are bound to the tracker's :attr:`TrackerSpec.version
+    <mentaltrack.tasks.TrackerSpec.version>` (by default, for a user's
+    tracker, a hash of its code): those of another version are recomputed,
+    with one :class:`~mentaltrack.tasks.store.StaleFileWarning` per tracker.
+    Worker processes exit when the calling process dies.
     """
     t0 = time.perf_counter()
     available, n_jobs = _check_arguments(config, out, specs, n_jobs, backend, progress)
@@ -536,10 +538,6 @@ def _sweep(
 ) -> ExperimentResult:
     """The sweep of :func:`run_experiment`, its arguments checked."""
     wanted = [(n, k, r) for n in config.trackers for k in config.stages for r in range(config.runs)]
-    done: dict = {}
-    if store is not None:
-        done = store.load_records(config, wanted)
-    missing = [w for w in wanted if w not in done]
 
     import joblib
     from tqdm import tqdm
@@ -547,29 +545,39 @@ def _sweep(
     ctx = joblib.parallel_config(backend=backend) if backend is not None else nullcontext()
     computed: list[tuple[str, int, int]] = []
     caller = os.getpid()
+    # stale records and models: one warning per tracker, before any work
+    loading = nullcontext() if store is None else store.batch_stale_warnings()
     with ctx:
-        jobs_n = n_jobs if n_jobs is not None else -1
+        with loading:
+            done: dict = {}
+            if store is not None:
+                done = store.load_records(config, wanted,
+                                          {n: available[n].version for n in config.trackers})
+            missing = [w for w in wanted if w not in done]
+            jobs_n = n_jobs if n_jobs is not None else -1
+            width = max(1, int(joblib.effective_n_jobs(jobs_n)))
+            tasks = []
+            training: list[str] = []  # one entry per training batch still running
+            for name in config.trackers:
+                spec = available[name]
+                mine = [(k, r) for (n, k, r) in missing if n == name]
+                if not mine:
+                    continue
+                if spec.train is None:
+                    tasks += [joblib.delayed(_test_one)(config, spec, k, r, caller)
+                              for k, r in mine]
+                else:
+                    runs = sorted({r for _, r in mine})
+                    for chunk in _chunks(runs, width):
+                        want = tuple((k, r) for k, r in mine if r in chunk)
+                        keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
+                        cached = ({} if store is None else
+                                  store.load_models(config, name, keys, spec.model_codec,
+                                                    version=spec.version))
+                        tasks.append(joblib.delayed(_train_and_test)(config, spec, want, cached,
+                                                                     caller))
+                        training.append(name)
         parallel = joblib.Parallel(n_jobs=jobs_n, return_as="generator_unordered")
-        width = max(1, int(joblib.effective_n_jobs(jobs_n)))
-        tasks = []
-        training: list[str] = []  # one entry per training batch still running
-        for name in config.trackers:
-            spec = available[name]
-            mine = [(k, r) for (n, k, r) in missing if n == name]
-            if not mine:
-                continue
-            if spec.train is None:
-                tasks += [joblib.delayed(_test_one)(config, spec, k, r, caller) for k, r in mine]
-            else:
-                runs = sorted({r for _, r in mine})
-                for chunk in _chunks(runs, width):
-                    want = tuple((k, r) for k, r in mine if r in chunk)
-                    keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
-                    cached = ({} if store is None else
-                              store.load_models(config, name, keys, spec.model_codec))
-                    tasks.append(joblib.delayed(_train_and_test)(config, spec, want, cached,
-                                                                 caller))
-                    training.append(name)
         with tqdm(total=len(missing), desc="mentaltrack runs", unit="run",
                   disable=not progress, leave=False) as bar:
             if training:
@@ -582,31 +590,21 @@ def _sweep(
                             f"training {', '.join(dict.fromkeys(training))}" if training else ""
                         )
                     if store is not None:
-                        store.save_models(config, job["tracker"], job["trained"],
-                                          available[job["tracker"]].model_codec)
+                        spec = available[job["tracker"]]
+                        store.save_models(config, spec.name, job["trained"], spec.model_codec,
+                                          version=spec.version)
                     for rec in job["records"]:
                         key = (rec.tracker, rec.stage, rec.run)
                         if store is not None:
-                            store.save_record(config, rec)
+                            store.save_record(config, rec, version=available[rec.tracker].version)
                         done[key] = rec
                         computed.append(key)
                         bar.update(1)
-    records = tuple(done[w] for w in wanted)
-    scene = config.scene
-    summaries: dict = {}
-    for name in config.trackers:
-        summaries[name] = {}
-        for k in config.stages:
-            chosen = np.stack([done[(name, k, r)].chosen for r in range(config.runs)])
-            summaries[name][k] = summarise_choices(
-                chosen, scene.target, scene.egocentric_prediction, scene.occluded(),
-                n_cups=scene.n_cups,
-            )
     order = {w: i for i, w in enumerate(wanted)}
-    return ExperimentResult(
-        config=config,
-        records=records,
-        summaries=summaries,
-        computed=tuple(sorted(computed, key=order.__getitem__)),
+    return ExperimentResult.from_records(
+        config,
+        [done[w] for w in wanted],
+        computed=sorted(computed, key=order.__getitem__),
         seconds=time.perf_counter() - t0,
+        versions={n: available[n].version for n in config.trackers},
     )
