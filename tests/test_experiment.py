@@ -402,8 +402,8 @@ def test_variants_of_the_test_share_the_training(tmp_path):
 def test_a_crash_keeps_finished_runs_and_writes_no_outputs(tmp_path):
     cfg = small(runs=3, trackers=("dr", "boom"))
 
-    def boom(ctx):
-        if ctx.run == 2:
+    def boom(ctx):  # the last job (stage 3's batch of runs) crashes
+        if ctx.run == 2 and ctx.stage == 3:
             raise RuntimeError("simulated crash")
         return DeadReckoner(ctx.abilities, ctx.config.robot.dt)
 
@@ -412,14 +412,15 @@ def test_a_crash_keeps_finished_runs_and_writes_no_outputs(tmp_path):
         reproduce(cfg, tmp_path, specs=specs, n_jobs=1)
     runs_dir = tmp_path / "runs" / cfg.key()
     names = sorted(p.name for p in runs_dir.iterdir())
-    assert "dr-stage3-run2.json" in names and "boom-stage1-run1.json" in names
+    assert "dr-stage3-run2.json" in names and "boom-stage2-run1.json" in names
+    assert not any(n.startswith("boom-stage3") for n in names)  # its batch did not finish
     assert not any(n.startswith(".") for n in names)  # no temporary file left
     assert not (tmp_path / "summary.json").exists()
     assert not (tmp_path / "choices.csv").exists()
-    # the rerun, crash fixed, equals a fresh run
+    # the rerun, crash fixed, computes only the batch that crashed and equals a fresh run
     fixed = dict(SPECS, boom=TrackerSpec("boom", build_dr))
     rerun = reproduce(cfg, tmp_path, specs=fixed, n_jobs=1)
-    assert all(k[2] == 2 or k[0] == "boom" for k in rerun.computed)
+    assert rerun.computed == (("boom", 3, 0), ("boom", 3, 1), ("boom", 3, 2))
     fresh = reproduce(cfg, tmp_path / "fresh", specs=fixed, n_jobs=1)
     assert [r.to_json() for r in rerun.records] == [r.to_json() for r in fresh.records]
     assert _outputs(tmp_path) == _outputs(tmp_path / "fresh")

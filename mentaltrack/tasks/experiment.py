@@ -8,9 +8,11 @@
    gets alone);
 2. every (tracker, stage, run) is one independent *test trip* round the
    circle of locations without vision (:func:`evaluate_run`, on
-   :func:`~mentaltrack.tasks.protocol.mental_tracking_trip`), run as a joblib
-   job -- on the local cores by default, on a cluster with joblib's Dask or
-   Ray backend;
+   :func:`~mentaltrack.tasks.protocol.mental_tracking_trip`); the trips of
+   one tracker and stage are stepped for a batch of runs at once
+   (:func:`evaluate_runs`, exactly each run's result alone), one joblib job
+   per batch -- on the local cores by default, on a cluster with joblib's
+   Dask backend;
 3. the choices are scored (:mod:`mentaltrack.tasks.scoring`) into an
    :class:`~mentaltrack.tasks.results.ExperimentResult`.
 
@@ -44,7 +46,7 @@ from mentaltrack.tasks.config import (
     run_seed,
     stage_abilities,
 )
-from mentaltrack.tasks.protocol import mental_tracking_trip
+from mentaltrack.tasks.protocol import mental_tracking_trips
 from mentaltrack.tasks.registry import BuildContext, TrackerSpec, TrainContext, resolve_specs
 from mentaltrack.tasks.results import ExperimentResult
 from mentaltrack.tasks.scoring import choose, summarise_choices
@@ -53,6 +55,7 @@ from mentaltrack.trackers.base import MentalTracker
 
 __all__ = [
     "evaluate_run",
+    "evaluate_runs",
     "run_experiment",
     "ResourceEstimate",
     "estimate_resources",
@@ -89,7 +92,14 @@ def evaluate_run(
     -------
     RunRecord
         Deterministic: the same arguments give the same record bit for bit.
+        It is :func:`evaluate_runs` of one run.
     """
+    k, (r,) = _check_run_arguments(config, spec, stage, [run])
+    return evaluate_runs(config, spec, k, [r], None if model is None else [model],
+                         None if training is None else [training])[0]
+
+
+def _check_run_arguments(config: Any, spec: Any, stage: Any, runs: Any) -> tuple[int, list[int]]:
     if not isinstance(config, ExperimentConfig):
         raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
     if not isinstance(spec, TrackerSpec):
@@ -97,37 +107,97 @@ def evaluate_run(
     k = check_int("stage", stage)
     if k not in (1, 2, 3):
         raise ValueError(f"stage must be 1, 2 or 3, got {k}")
-    r = check_int("run", run, minimum=0)
+    if not isinstance(runs, (list, tuple)) or not runs:
+        raise TypeError(f"runs must be a non-empty list or tuple of run indices, got {runs!r:.80}")
+    name = "run" if len(runs) == 1 else "runs[{}]"
+    checked = [check_int(name.format(i), r, minimum=0) for i, r in enumerate(runs)]
+    if len(set(checked)) != len(checked):
+        raise ValueError(f"runs must not repeat a run, got {checked}")
+    return k, checked
+
+
+def evaluate_runs(
+    config: ExperimentConfig,
+    spec: TrackerSpec,
+    stage: int,
+    runs: Sequence[int],
+    models: Sequence[Any] | None = None,
+    trainings: Sequence[dict | None] | None = None,
+) -> tuple[RunRecord, ...]:
+    """The test trips of one tracker at one stage for a batch of runs, stepped at once, scored.
+
+    Parameters
+    ----------
+    config : ExperimentConfig
+        The experiment.
+    spec : TrackerSpec
+        The tracker to build (one per run).
+    stage : int
+        Stage number (1, 2 or 3).
+    runs : sequence of int
+        Run indices (distinct, >= 0).
+    models : sequence, optional
+        The trained model of each run, for a learning tracker.
+    trainings : sequence of dict or None, optional
+        Training facts to keep in each run's record.
+
+    Returns
+    -------
+    tuple of RunRecord
+        One per run, in the order of ``runs``; each exactly (bit for bit) the
+        record :func:`evaluate_run` gives for that run alone: the trips are
+        :func:`~mentaltrack.tasks.protocol.mental_tracking_trips`, each run
+        with its own tracker and its own random streams.
+    """
+    k, runs = _check_run_arguments(config, spec, stage, runs)
+    for name, given in (("models", models), ("trainings", trainings)):
+        if given is not None and (not isinstance(given, (list, tuple)) or len(given) != len(runs)):
+            raise TypeError(f"{name} must be None or a list or tuple of {len(runs)} (one per run), "
+                            f"got {given!r:.80}")
+    models = [None] * len(runs) if models is None else list(models)
+    trainings = [None] * len(runs) if trainings is None else list(trainings)
     abilities = stage_abilities(config, k)
     camera, odometry = instruments(config)
-    ctx = BuildContext(
-        config, abilities, k, r, camera, odometry, model,
-        dict(config.tracker_options.get(spec.name, {})),
-        rng=np.random.default_rng(run_seed(config, spec.name, k, r, purpose="build")),
-        dt=config.robot.dt,
-    )
-    tracker = spec.build(ctx)
-    if not isinstance(tracker, MentalTracker):
-        raise TypeError(f"the {spec.name!r} builder must return a MentalTracker, got {tracker!r}")
-    if tracker.abilities.self_locomotion != abilities.self_locomotion or (
-        tracker.abilities.body_rotation != abilities.body_rotation
-    ):
-        raise ValueError(
-            f"the {spec.name!r} builder must return a tracker with abilities {abilities}, got "
-            f"{tracker.abilities}"
+    trackers = []
+    for r, model in zip(runs, models, strict=True):
+        ctx = BuildContext(
+            config, abilities, k, r, camera, odometry, model,
+            dict(config.tracker_options.get(spec.name, {})),
+            rng=np.random.default_rng(run_seed(config, spec.name, k, r, purpose="build")),
+            dt=config.robot.dt,
         )
-    rng = np.random.default_rng(run_seed(config, spec.name, k, r))
+        tracker = spec.build(ctx)
+        if not isinstance(tracker, MentalTracker):
+            raise TypeError(f"the {spec.name!r} builder must return a MentalTracker, got "
+                            f"{tracker!r}")
+        if tracker.abilities.self_locomotion != abilities.self_locomotion or (
+            tracker.abilities.body_rotation != abilities.body_rotation
+        ):
+            raise ValueError(
+                f"the {spec.name!r} builder must return a tracker with abilities {abilities}, "
+                f"got {tracker.abilities}"
+            )
+        trackers.append(tracker)
+    rngs = [np.random.default_rng(run_seed(config, spec.name, k, r)) for r in runs]
     scene = config.scene
-    trip = mental_tracking_trip(
-        tracker,
+    trips = mental_tracking_trips(
+        trackers,
         scene,
-        rng,
+        rngs,
         params=config.robot,
         camera=camera,
         odometry=odometry,
         steps_per_location=config.steps_per_location,
         vision=config.vision_during_move,
     )
+    return tuple(_record(config, spec, k, r, trip, camera, training)
+                 for r, trip, training in zip(runs, trips, trainings, strict=True))
+
+
+def _record(config: ExperimentConfig, spec: TrackerSpec, k: int, r: int, trip: Any,
+            camera: Any, training: dict | None) -> RunRecord:
+    """The scored record of one trip."""
+    scene = config.scene
     at = trip.location_steps
     belief = np.asarray(trip.beliefs[at], dtype=float)
     visible = camera.visible(trip.states[at])
@@ -224,18 +294,23 @@ def _train_and_test(
     cached: Mapping[tuple[int, int], Trained],
     caller: int | None = None,
 ) -> dict:
-    """Train a batch of runs and test the (stage, run) pairs in ``want``."""
+    """Train a batch of runs and test the (stage, run) pairs in ``want``, a stage at a time."""
     _exit_with_parent(caller)
     models, new = _train_chain(config, spec, want, cached)
-    recs = [evaluate_run(config, spec, k, r, *models[(k, r)]) for k, r in want]
+    recs: list[RunRecord] = []
+    for k in dict.fromkeys(k for k, _ in want):
+        runs = [r for k2, r in want if k2 == k]
+        recs += evaluate_runs(config, spec, k, runs, [models[(k, r)][0] for r in runs],
+                              [models[(k, r)][1] for r in runs])
     return {"tracker": spec.name, "records": recs, "trained": new}
 
 
-def _test_one(config: ExperimentConfig, spec: TrackerSpec, k: int, r: int,
-              caller: int | None = None) -> dict:
-    """Test one (stage, run) of a tracker that does not learn."""
+def _test_batch(config: ExperimentConfig, spec: TrackerSpec, k: int, runs: tuple[int, ...],
+                caller: int | None = None) -> dict:
+    """Test a batch of runs at one stage of a tracker that does not learn."""
     _exit_with_parent(caller)
-    return {"tracker": spec.name, "records": [evaluate_run(config, spec, k, r)], "trained": {}}
+    return {"tracker": spec.name, "records": list(evaluate_runs(config, spec, k, list(runs))),
+            "trained": {}}
 
 
 _WATCHING: list[int] = []  # the caller watched by this worker process (at most one)
@@ -270,6 +345,12 @@ _MAX_BATCH = 16
 def _chunks(items: Sequence, n: int) -> list[tuple]:
     n = max(1, min(n, len(items) // _MIN_BATCH), -(-len(items) // _MAX_BATCH))
     return [tuple(items[i::n]) for i in range(n)]
+
+
+#: At most this many runs in one job of test trips (stepped at once,
+#: :func:`evaluate_runs`): few jobs, each worth starting, and a bounded loss
+#: when a sweep is interrupted.
+_TRIP_BATCH = 16
 
 
 # ---------------------------------------------------------------- resources
@@ -504,7 +585,9 @@ def run_experiment(
     there are jobs, but not in batches of fewer than 4 runs (a vectorised
     batch costs little more than one run) nor of more than 16 (a batch's
     memory stays bounded); each batch runs the whole curriculum and then its
-    test trips. Every other (tracker, stage, run) is one job. Records are
+    test trips. The trips of a tracker that does not learn are one job per
+    stage and batch of at most 16 runs (:func:`evaluate_runs`), dispatched
+    after the trainings, so that the other cores test while one trains. Records are
     written by the calling process as results arrive, so an interrupted call
     keeps every finished run. Trained models are kept too (as arrays plus
     JSON, by the spec's :class:`~mentaltrack.tasks.store.ModelCodec`, in
@@ -551,7 +634,7 @@ def _sweep(
         jobs_n = n_jobs if n_jobs is not None else -1
         parallel = joblib.Parallel(n_jobs=jobs_n, return_as="generator_unordered")
         width = max(1, int(joblib.effective_n_jobs(jobs_n)))
-        tasks = []
+        tasks, trips = [], []  # training batches first: they take longest
         training: list[str] = []  # one entry per training batch still running
         for name in config.trackers:
             spec = available[name]
@@ -559,7 +642,11 @@ def _sweep(
             if not mine:
                 continue
             if spec.train is None:
-                tasks += [joblib.delayed(_test_one)(config, spec, k, r, caller) for k, r in mine]
+                for k in dict.fromkeys(k for k, _ in mine):
+                    runs = [r for k2, r in mine if k2 == k]
+                    for i in range(0, len(runs), _TRIP_BATCH):
+                        trips.append(joblib.delayed(_test_batch)(
+                            config, spec, k, tuple(runs[i:i + _TRIP_BATCH]), caller))
             else:
                 runs = sorted({r for _, r in mine})
                 for chunk in _chunks(runs, width):
@@ -570,6 +657,7 @@ def _sweep(
                     tasks.append(joblib.delayed(_train_and_test)(config, spec, want, cached,
                                                                  caller))
                     training.append(name)
+        tasks += trips
         with tqdm(total=len(missing), desc="mentaltrack runs", unit="run",
                   disable=not progress, leave=False) as bar:
             if training:

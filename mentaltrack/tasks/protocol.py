@@ -18,6 +18,7 @@ refuses a tracker built for another time step than the trip's.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,7 +30,13 @@ from mentaltrack.sensors import Camera, LabelledObservation, Odometry, associate
 from mentaltrack.tasks.scene import Scene
 from mentaltrack.trackers.base import MentalTracker, TrackerStep
 
-__all__ = ["TripResult", "mental_tracking_trip", "tracker_dt", "check_tracker_step"]
+__all__ = [
+    "TripResult",
+    "mental_tracking_trip",
+    "mental_tracking_trips",
+    "tracker_dt",
+    "check_tracker_step",
+]
 
 _PI = math.pi
 _F64 = np.dtype(np.float64)
@@ -266,7 +273,7 @@ def mental_tracking_trip(
     :math:`[-\\pi, \\pi]` (rad, wrapped), ``ok`` a bool. The locomotion round
     the circle is checked against ``v_max`` and ``omega_max`` before the trip
     (:meth:`Scene.circle_locomotion`), so no efference copy reports a motion
-    beyond the robot's limits.
+    beyond the robot's limits. This is :func:`mental_tracking_trips` of one run.
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a Scene, got {type(scene).__name__}")
@@ -274,9 +281,95 @@ def mental_tracking_trip(
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     if not isinstance(tracker, MentalTracker):
         raise TypeError(f"tracker must implement MentalTracker, got {type(tracker).__name__}")
-    abilities = tracker.abilities
-    if not isinstance(abilities, Abilities):
-        raise TypeError(f"tracker.abilities must be an Abilities, got {abilities!r:.80}")
+    return mental_tracking_trips(
+        [tracker], scene, [rng], params=params, camera=camera, odometry=odometry,
+        steps_per_location=steps_per_location, vision=vision, range_gate=range_gate,
+    )[0]
+
+
+def mental_tracking_trips(
+    trackers: Sequence[MentalTracker],
+    scene: Scene,
+    rngs: Sequence[np.random.Generator],
+    *,
+    params: RobotParams | None = None,
+    camera: Camera | None = None,
+    odometry: Odometry | None = None,
+    steps_per_location: int = 15,
+    vision: bool = False,
+    range_gate: float | None = 0.25,
+) -> tuple[TripResult, ...]:
+    """Run a batch of test trips round the cups, all stepped at once: one per run.
+
+    Run ``i`` is the trip of ``trackers[i]`` with the noise of ``rngs[i]``;
+    its result is exactly (bit for bit) that of
+    ``mental_tracking_trip(trackers[i], scene, rngs[i], ...)``, whatever the
+    other runs of the batch.
+
+    Parameters
+    ----------
+    trackers : sequence of MentalTracker
+        One tracker per run (distinct objects: each keeps its own run's
+        state), at least one.
+    scene : Scene
+        Cups and test locations (any number of cups).
+    rngs : sequence of numpy.random.Generator
+        One source of camera and actuation noise per run, as many as
+        ``trackers`` (distinct generators).
+    params, camera, odometry, steps_per_location, vision, range_gate
+        As for :func:`mental_tracking_trip`, shared by every run.
+
+    Returns
+    -------
+    tuple of TripResult
+        One per run, in the order of ``trackers``.
+
+    Raises
+    ------
+    ValueError, TypeError
+        As :func:`mental_tracking_trip`, naming the run (its index in the
+        batch) when the batch holds more than one; and for ``trackers`` and
+        ``rngs`` of different lengths, empty, or holding the same generator
+        twice.
+
+    Notes
+    -----
+    The loop is :func:`mental_tracking_trip`'s with the runs side by side:
+    at every step each run's actuation noise is drawn from its own generator,
+    each tracker steps on its own run and every step it returns is checked
+    (:func:`check_tracker_step`); then one call of the model's ``f`` moves
+    every robot, the states stacked in an array of shape (runs, 6). ``f`` is
+    elementwise over its leading axes, so row ``i`` is the state a single
+    run's call gives. The noise of run ``i`` is drawn in the same order as
+    alone, so no run's draws depend on another's.
+    """
+    trackers = list(trackers) if isinstance(trackers, (list, tuple)) else trackers
+    rngs = list(rngs) if isinstance(rngs, (list, tuple)) else rngs
+    if not isinstance(trackers, list) or not trackers:
+        raise TypeError(f"trackers must be a non-empty list or tuple of trackers, got "
+                        f"{trackers!r:.80}")
+    if not isinstance(rngs, list) or len(rngs) != len(trackers):
+        raise TypeError(f"rngs must be a list or tuple of {len(trackers)} generators (one per "
+                        f"tracker), got {rngs!r:.80}")
+    runs = len(trackers)
+    where = (lambda i: "") if runs == 1 else (lambda i: f" (run {i} of the batch)")
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be a Scene, got {type(scene).__name__}")
+    for i, (tracker, rng) in enumerate(zip(trackers, rngs, strict=True)):
+        name = "rng" if runs == 1 else f"rngs[{i}]"
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"{name} must be a numpy.random.Generator, got {type(rng).__name__}")
+        name = "tracker" if runs == 1 else f"trackers[{i}]"
+        if not isinstance(tracker, MentalTracker):
+            raise TypeError(f"{name} must implement MentalTracker, got {type(tracker).__name__}")
+        if not isinstance(tracker.abilities, Abilities):
+            raise TypeError(f"{name}.abilities must be an Abilities, got "
+                            f"{tracker.abilities!r:.80}")
+    if len({id(r) for r in rngs}) != runs:
+        raise ValueError("rngs must be distinct generators: a generator shared by two runs "
+                         "would make each run depend on the other")
+    if len({id(t) for t in trackers}) != runs:
+        raise ValueError("trackers must be distinct objects, one per run")
     if camera is not None and not isinstance(camera, Camera):
         raise TypeError(f"camera must be a Camera or None, got {type(camera).__name__}")
     if odometry is not None and not isinstance(odometry, Odometry):
@@ -292,53 +385,65 @@ def mental_tracking_trip(
         raise ValueError("camera must look at the scene's cups (camera.model.landmarks differ "
                          "from scene.cups)")
     odometry = odometry or Odometry()
-    name = str(tracker.name)
-    built_for = tracker_dt(tracker)
-    if built_for is not None and not math.isclose(built_for, model.dt, rel_tol=1e-9):
-        raise ValueError(
-            f"tracker {name!r} was built for dt={built_for:g} s, but the trip steps the robot "
-            f"with dt={model.dt:g} s (params.dt): build it with the trip's RobotParams"
-        )
-    self_produced = bool(abilities.self_locomotion)
-    turret_free = bool(abilities.body_rotation)
+    names = [str(t.name) for t in trackers]
+    for i, tracker in enumerate(trackers):
+        built_for = tracker_dt(tracker)
+        if built_for is not None and not math.isclose(built_for, model.dt, rel_tol=1e-9):
+            raise ValueError(
+                f"tracker {names[i]!r}{where(i)} was built for dt={built_for:g} s, but the trip "
+                f"steps the robot with dt={model.dt:g} s (params.dt): build it with the trip's "
+                "RobotParams"
+            )
+    self_produced = [bool(t.abilities.self_locomotion) for t in trackers]
+    turret_free = [bool(t.abilities.body_rotation) for t in trackers]
     m = scene.n_cups
     locomotion = scene.circle_locomotion(steps, model.dt, model.params)
 
-    x = scene.start_state()
-    obs = label_initial(camera.observe(x, rng), model.bearing(x))
-    state = tracker.reset(obs, x[[TURRET, PAN]], scene.target)
+    x = np.stack([scene.start_state()] * runs)  # (runs, 6): row i is run i's robot
+    obs = [label_initial(camera.observe(x[i], rng), model.bearing(x[i]))
+           for i, rng in enumerate(rngs)]
+    state = [t.reset(o, x[i, [TURRET, PAN]], scene.target)
+             for i, (t, o) in enumerate(zip(trackers, obs, strict=True))]
 
-    states, beliefs, rates, ok = [x], [obs.bearing], [], []
-    observation: LabelledObservation | None = None
+    states, beliefs, rates, ok = [x], [[o.bearing for o in obs]], [], []
+    observation: list[LabelledObservation | None] = [None] * runs
     for n, u_m in enumerate(locomotion):
-        move = odometry.move(u_m, self_produced, rng)
-        out = tracker.step(state, move.efference_copy, observation)
-        problem = _step_problem(out, m, turret_free)
-        if problem is not None:
-            kind, text = problem
-            raise kind(f"tracker {name!r} at step {n} of the trip (from location {n // steps}): "
-                       f"{text}")
-        joint_rates = np.asarray(out.joint_rates, dtype=float)
-        x = model.f(x, np.concatenate([move.executed, joint_rates, [0.0]]))
+        moves = [odometry.move(u_m, s, rng) for s, rng in zip(self_produced, rngs, strict=True)]
+        outs = [t.step(st, mv.efference_copy, ob)
+                for t, st, mv, ob in zip(trackers, state, moves, observation, strict=True)]
+        for i, out in enumerate(outs):
+            problem = _step_problem(out, m, turret_free[i])
+            if problem is not None:
+                kind, text = problem
+                raise kind(f"tracker {names[i]!r}{where(i)} at step {n} of the trip (from "
+                           f"location {n // steps}): {text}")
+        u = np.stack([np.concatenate([mv.executed, np.asarray(out.joint_rates, dtype=float),
+                                      [0.0]]) for mv, out in zip(moves, outs, strict=True)])
+        x = model.f(x, u)
         if vision:
-            predicted = LabelledObservation(out.belief, obs.range, obs.elevation, obs.visible)
-            obs = associate(camera.observe(x, rng), predicted, range_gate=range_gate)
-            observation = obs
-        state = out.state
+            for i, (out, rng) in enumerate(zip(outs, rngs, strict=True)):
+                predicted = LabelledObservation(out.belief, obs[i].range, obs[i].elevation,
+                                                obs[i].visible)
+                obs[i] = associate(camera.observe(x[i], rng), predicted, range_gate=range_gate)
+            observation = list(obs)
+        state = [out.state for out in outs]
         states.append(x)
-        beliefs.append(out.belief)
-        rates.append(out.gaze_rate)
-        ok.append(out.ok)
+        beliefs.append([out.belief for out in outs])
+        rates.append([out.gaze_rate for out in outs])
+        ok.append([out.ok for out in outs])
 
-    states_arr = np.stack(states)
+    states_arr = np.stack(states, axis=1)  # (runs, N + 1, 6)
     location_steps = np.arange(scene.n_locations) * steps
-    view = model.bearing(states_arr[location_steps])
-    return TripResult(
-        states=states_arr,
-        beliefs=np.stack(beliefs),
-        gaze_rates=np.asarray(rates, dtype=float),
-        ok=np.asarray(ok, dtype=bool),
-        location_steps=location_steps,
-        view=view,
-        chosen=np.argmin(np.abs(view), axis=-1),
+    view = model.bearing(states_arr[:, location_steps])
+    return tuple(
+        TripResult(
+            states=states_arr[i],
+            beliefs=np.stack([b[i] for b in beliefs]),
+            gaze_rates=np.array([r[i] for r in rates], dtype=float).reshape(-1),
+            ok=np.array([k[i] for k in ok], dtype=bool).reshape(-1),
+            location_steps=location_steps,
+            view=view[i],
+            chosen=np.argmin(np.abs(view[i]), axis=-1),
+        )
+        for i in range(runs)
     )
