@@ -282,7 +282,9 @@ class RobotModel:
             *joints,
         ]
 
-    def _output_components(self, ops: Any, x: Sequence[Any]) -> tuple[list, list, list]:
+    def _output_components(
+        self, ops: Any, x: Sequence[Any], bearings_only: bool = False
+    ) -> tuple[list, list, list]:
         gaze = x[THETA] + x[TURRET] + x[PAN]
         hz = self.landmark_height - self.params.camera_height
         bearings, ranges, elevations = [], [], []
@@ -290,10 +292,11 @@ class RobotModel:
             dx = float(lx) - x[PX]
             dy = float(ly) - x[PY]
             err = gaze - ops.atan2(dy, dx)
-            r = ops.sqrt(dx * dx + dy * dy)
             bearings.append(ops.atan2(ops.sin(err), ops.cos(err)))
-            ranges.append(r)
-            elevations.append(ops.atan2(hz + 0.0 * r, r) - x[TILT])
+            if not bearings_only:
+                r = ops.sqrt(dx * dx + dy * dy)
+                ranges.append(r)
+                elevations.append(ops.atan2(hz + 0.0 * r, r) - x[TILT])
         return bearings, ranges, elevations
 
     # ------------------------------------------------------------ f and g
@@ -351,7 +354,11 @@ class RobotModel:
         x : array, shape (..., 6)
             State.
         """
-        return self.g(x)[..., : self.n_landmarks]
+        ops = ops_for(x)
+        if isinstance(ops, NumpyOps):
+            x = check_array("x", x, last=(N_STATES,))
+        b, _, _ = self._output_components(ops, _split(x, N_STATES, "x"), bearings_only=True)
+        return _join(b, x)
 
     def range(self, x: Any) -> Any:
         """Planar ranges of the landmarks from the camera axis, shape (..., m), m.

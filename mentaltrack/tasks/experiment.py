@@ -348,9 +348,15 @@ def _chunks(items: Sequence, n: int) -> list[tuple]:
 
 
 #: At most this many runs in one job of test trips (stepped at once,
-#: :func:`evaluate_runs`): few jobs, each worth starting, and a bounded loss
-#: when a sweep is interrupted.
-_TRIP_BATCH = 16
+#: :func:`evaluate_runs`): jobs worth starting, enough of them to keep every
+#: core busy to the end, and a bounded loss when a sweep is interrupted.
+_TRIP_BATCH = 8
+
+
+def _trip_batches(runs: Sequence[int]) -> list[tuple[int, ...]]:
+    """``runs`` in as few batches of at most :data:`_TRIP_BATCH` as can be, of equal sizes."""
+    n = -(-len(runs) // _TRIP_BATCH)
+    return [tuple(runs[i::n]) for i in range(n)]
 
 
 # ---------------------------------------------------------------- resources
@@ -582,12 +588,13 @@ def run_experiment(
     Notes
     -----
     Jobs: each learning tracker is trained in as many batches of runs as
-    there are jobs, but not in batches of fewer than 4 runs (a vectorised
-    batch costs little more than one run) nor of more than 16 (a batch's
-    memory stays bounded); each batch runs the whole curriculum and then its
-    test trips. The trips of a tracker that does not learn are one job per
-    stage and batch of at most 16 runs (:func:`evaluate_runs`), dispatched
-    after the trainings, so that the other cores test while one trains. Records are
+    there are jobs -- one fewer when trackers that do not learn have trips
+    to run, so that one core tests while the others train -- but not in
+    batches of fewer than 4 runs (a vectorised batch costs little more than
+    one run) nor of more than 16 (a batch's memory stays bounded); each
+    batch runs the whole curriculum and then its test trips. The trips of a
+    tracker that does not learn are one job per stage and batch of at most
+    8 runs (:func:`evaluate_runs`), dispatched after the trainings. Records are
     written by the calling process as results arrive, so an interrupted call
     keeps every finished run. Trained models are kept too (as arrays plus
     JSON, by the spec's :class:`~mentaltrack.tasks.store.ModelCodec`, in
@@ -636,6 +643,9 @@ def _sweep(
         width = max(1, int(joblib.effective_n_jobs(jobs_n)))
         tasks, trips = [], []  # training batches first: they take longest
         training: list[str] = []  # one entry per training batch still running
+        # with trips of trackers that do not learn to run, one core is kept for them
+        others = any(available[n].train is None for n, _, _ in missing)
+        train_width = max(1, width - 1) if others else width
         for name in config.trackers:
             spec = available[name]
             mine = [(k, r) for (n, k, r) in missing if n == name]
@@ -643,13 +653,11 @@ def _sweep(
                 continue
             if spec.train is None:
                 for k in dict.fromkeys(k for k, _ in mine):
-                    runs = [r for k2, r in mine if k2 == k]
-                    for i in range(0, len(runs), _TRIP_BATCH):
-                        trips.append(joblib.delayed(_test_batch)(
-                            config, spec, k, tuple(runs[i:i + _TRIP_BATCH]), caller))
+                    for batch in _trip_batches([r for k2, r in mine if k2 == k]):
+                        trips.append(joblib.delayed(_test_batch)(config, spec, k, batch, caller))
             else:
                 runs = sorted({r for _, r in mine})
-                for chunk in _chunks(runs, width):
+                for chunk in _chunks(runs, train_width):
                     want = tuple((k, r) for k, r in mine if r in chunk)
                     keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
                     cached = ({} if store is None else
