@@ -1,18 +1,60 @@
 """Benchmark of ``mentaltrack reproduce``: the README's main job and the CI smoke run.
 
-Times, as a user runs them (a fresh interpreter each, a fresh output folder):
+Times, as a user runs them (a fresh interpreter each, a fresh output folder),
+in one sitting:
 
-1. ``mentaltrack reproduce --quick`` -- target at most 10 s on 2 cores;
-2. ``mentaltrack reproduce`` with its defaults (10 runs, every tracker) --
-   target at most 60 s on 2 cores; the paper's result is checked on its
-   ``summary.json`` (:func:`mentaltrack.tasks.scoring.paper_claims`);
-3. the same defaults with ``--jobs 1`` -- the baseline, measured in the same
-   run: the ratio 3 / 2 is the speed-up of the parallel sweep;
-4. the defaults again on the folder of 2 -- every run is reused (resume).
+1. ``mentaltrack reproduce`` with its defaults (10 runs, every default
+   tracker, all local cores) -- target at most 5 s on 2 cores; the paper's
+   result is checked on its ``summary.json``
+   (:func:`mentaltrack.tasks.scoring.paper_claims`);
+2. the same with ``--jobs 1`` -- the baseline: the ratio 2 / 1 is the
+   speed-up of the parallel sweep;
+3. the defaults again with the trained models kept but every run record and
+   output removed -- everything but the training (the learners' share is
+   1 minus 3, the rest is the sweep's);
+4. the defaults again on the folder of 1 -- every run is reused (resume);
+5. ``reproduce --quick`` (its default is one job) against 2 s, and with
+   ``--jobs 2``, the ratio the speed-up of two jobs.
 
-Prints each wall time, its ratio to the target and the speed-up. Usage::
+Prints each wall time, its ratio to the target and the speed-ups. Usage::
 
-    python benchmarks/bench_reproduce.py [--skip-baseline] [--trackers learned,ekf,mpc]
+    python benchmarks/bench_reproduce.py [--skip-baseline] [--skip-quick]
+        [--trackers learned,ekf,mpc] [--profile]
+
+``--profile`` also prints the top lines of a cProfile of the defaults with
+``--jobs 1`` in this process (cumulative time).
+
+Where the time went (profile and timeline, 2 shared cores, load 1-3 from other
+work; main's learning loop, before issue 9's online loop):
+
+- before this round's work (main at the branch point): defaults 17.4 s wall,
+  31.6 s CPU; ``--jobs 1`` 32.6 s under cProfile: training 16.5 s
+  (``learners._fused.run_phase`` 14.0 s; its batches of 5 and 10 runs cost
+  12.3 and 15.7 s: vectorised, a batch costs little more than one run), 90
+  test trips 13.2 s, of which ``RobotModel.f`` 4.6 s (37 500 calls, 55 us
+  each for one state, 70 us for ten), ``MPCTracker.step`` 3.7 s,
+  ``EKFTracker.step`` 2.9 s, ``LearnedTracker.step`` 1.7 s; figures 2.0 s
+  (``savefig`` of 4 PNGs 1.1 s, matplotlib's import 0.45 s); imports 2.3 s
+  (filterpy 0.63 s through scipy.stats, scipy.optimize 0.54 s for the
+  assignment solver, matplotlib 0.5 s; torch, control and casadi are not
+  imported by ``reproduce``); the store's JSON, checksums and renames of
+  90 records and 30 models about 0.1 s.
+- trips one at a time: per step of a trip (single-run calls, no load)
+  ``model.f`` 55 us, ``model.bearing`` 62 us (it computed ``g`` whole),
+  ``odometry.move`` 9 us, the harness's checks 5 us, the tracker's step
+  (EKF stage 3 about 250 us in filterpy and base-frame functions; MPC 250
+  us, of it 86 us in the QP; learned 107 us).
+- the process pool: two training batches of 5 runs filled both cores first,
+  then 60 single-trip jobs; a worker imports numpy, joblib and mentaltrack
+  (0.3 s) and, for an EKF trip of stage 3, filterpy (0.65 s).
+- after: trips of one tracker and stage are stepped for up to 8 runs at
+  once (one ``model.f`` for all), ``model.bearing`` computes bearings only
+  (29 us); one core trains while the other tests (a timeline of the
+  defaults: trips of the EKF and the MPC done on one worker after 10 s
+  while the other trains main's learner for 20 s under load). With main's
+  learner the training is the critical path: 10 runs in one batch take
+  13-20 s here, so the defaults cannot reach 5 s; issue 9's online loop
+  trains the 3 stages x 10 runs in about 3 s in one process.
 """
 
 from __future__ import annotations
@@ -20,6 +62,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -30,12 +73,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from mentaltrack.tasks.scoring import paper_claims  # noqa: E402
 
-QUICK_TARGET_S = 10.0
-DEFAULT_TARGET_S = 60.0
+QUICK_TARGET_S = 2.0
+DEFAULT_TARGET_S = 5.0
 
 
 def timed(args: list[str], out: Path) -> float:
-    """Wall time of one ``mentaltrack`` command in a fresh interpreter, s."""
+    """Wall time of one ``mentaltrack reproduce`` in a fresh interpreter, s."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     cmd = [sys.executable, "-m", "mentaltrack.cli", "reproduce", "--out", str(out),
@@ -49,33 +92,75 @@ def timed(args: list[str], out: Path) -> float:
     return seconds
 
 
+def keep_models_only(folder: Path, into: Path) -> None:
+    """Copy ``folder``'s trained models (only) into a fresh folder ``into``."""
+    into.mkdir()
+    if (folder / "models").is_dir():
+        shutil.copytree(folder / "models", into / "models")
+
+
+def profile(extra: list[str]) -> None:
+    """Print the top lines of a cProfile of the defaults with one job, in this process."""
+    import cProfile
+    import io
+    import pstats
+
+    from mentaltrack.cli import main as cli_main
+
+    with tempfile.TemporaryDirectory() as tmp:
+        pr = cProfile.Profile()
+        pr.enable()
+        cli_main(["reproduce", "--out", tmp, "--no-progress", "--jobs", "1", *extra])
+        pr.disable()
+    buf = io.StringIO()
+    pstats.Stats(pr, stream=buf).sort_stats("cumulative").print_stats(25)
+    print(buf.getvalue())
+
+
 def main() -> None:
     """Run the benchmark and print the results."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--skip-baseline", action="store_true", help="skip the --jobs 1 baseline")
+    p.add_argument("--skip-quick", action="store_true", help="skip the --quick runs")
     p.add_argument("--trackers", default=None, help="trackers to run (default: the CLI's)")
+    p.add_argument("--profile", action="store_true", help="print a profile of --jobs 1")
     a = p.parse_args()
     extra = ["--trackers", a.trackers] if a.trackers else []
-    print(f"cores: {os.cpu_count()}, python {sys.version.split()[0]}")
+    print(f"cores: {os.cpu_count()}, python {sys.version.split()[0]}, load average "
+          f"{os.getloadavg()[0]:.2f} at the start (other processes share the cores)")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        quick = timed(["--quick", *extra], tmp / "quick")
-        print(f"reproduce --quick         {quick:7.1f} s   ratio to the {QUICK_TARGET_S:.0f} s "
-              f"target {quick / QUICK_TARGET_S:.2f}")
         full = timed(extra, tmp / "full")
-        print(f"reproduce (defaults)      {full:7.1f} s   ratio to the {DEFAULT_TARGET_S:.0f} s "
-              f"target {full / DEFAULT_TARGET_S:.2f}")
+        print(f"reproduce (defaults)           {full:6.2f} s   ratio to the "
+              f"{DEFAULT_TARGET_S:.0f} s target {full / DEFAULT_TARGET_S:.2f}")
         summary = json.loads((tmp / "full" / "summary.json").read_text())
         for c in paper_claims(summary):
             print(f"    {'ok  ' if c.ok else 'FAIL'} {c.tracker:8s} stage {c.stage}  "
                   f"{c.text:28s} measured {c.value:.3f}")
         if not a.skip_baseline:
             base = timed(["--jobs", "1", *extra], tmp / "baseline")
-            print(f"reproduce --jobs 1        {base:7.1f} s   speed-up of the default jobs "
-                  f"{base / full:.2f}x")
+            print(f"reproduce --jobs 1             {base:6.2f} s   speed-up of the default "
+                  f"jobs {base / full:.2f}x")
+        keep_models_only(tmp / "full", tmp / "untrained")
+        rest = timed(extra, tmp / "untrained")
+        print(f"reproduce, models kept         {rest:6.2f} s   everything but the training: "
+              f"the training took about {max(full - rest, 0.0):.2f} s of the defaults' wall")
         again = timed(extra, tmp / "full")
-        print(f"reproduce, all runs kept  {again:7.1f} s   ratio to the first run "
+        print(f"reproduce, all runs kept       {again:6.2f} s   ratio to the first run "
               f"{again / full:.2f}")
+        if not a.skip_quick:
+            quick = timed(["--quick", *extra], tmp / "quick")
+            print(f"reproduce --quick (1 job)      {quick:6.2f} s   ratio to the "
+                  f"{QUICK_TARGET_S:.0f} s target {quick / QUICK_TARGET_S:.2f}")
+            quick2 = timed(["--quick", "--jobs", "2", *extra], tmp / "quick2")
+            print(f"reproduce --quick --jobs 2     {quick2:6.2f} s   speed-up of two jobs "
+                  f"{quick / quick2:.2f}x")
+            keep_models_only(tmp / "quick", tmp / "quick-untrained")
+            qrest = timed(["--quick", *extra], tmp / "quick-untrained")
+            print(f"reproduce --quick, models kept {qrest:6.2f} s   everything but the "
+                  f"training")
+    if a.profile:
+        profile(extra)
 
 
 if __name__ == "__main__":
