@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+_F64 = np.dtype(np.float64)
+
 __all__ = [
     "check_positive",
     "check_nonnegative",
@@ -114,15 +116,18 @@ def check_array(
     allow_nan : bool
         Whether NaN entries are accepted (inf never is).
     """
-    try:
-        raw = np.asarray(value)
-    except (TypeError, ValueError) as exc:  # ragged nested lists
-        raise TypeError(f"{name} must be a real array, got {_short(value)}") from exc
-    if raw.dtype.kind not in "iuf":  # no bools, strings, complex numbers or objects
-        raise TypeError(
-            f"{name} must be a real array, got {_short(value)} (dtype {raw.dtype})"
-        )
-    arr = raw.astype(float, copy=False)
+    if type(value) is np.ndarray and value.dtype == _F64:  # the common case: as it is
+        arr = value
+    else:
+        try:
+            raw = np.asarray(value)
+        except (TypeError, ValueError) as exc:  # ragged nested lists
+            raise TypeError(f"{name} must be a real array, got {_short(value)}") from exc
+        if raw.dtype.kind not in "iuf":  # no bools, strings, complex numbers or objects
+            raise TypeError(
+                f"{name} must be a real array, got {_short(value)} (dtype {raw.dtype})"
+            )
+        arr = raw.astype(float, copy=False)
     if ndim is not None and arr.ndim != ndim:
         raise ValueError(f"{name} must have {ndim} dimension(s), got shape {arr.shape}")
     if last is not None:
@@ -130,6 +135,8 @@ def check_array(
         if arr.ndim < k or arr.shape[arr.ndim - k :] != tuple(last):
             want = "(..., " + ", ".join(str(n) for n in last) + ")"
             raise ValueError(f"{name} must have shape {want}, got shape {arr.shape}")
+    if not allow_nan and np.isfinite(arr).all():
+        return arr  # the common case, in one ufunc and one reduction
     bad = np.isinf(arr) if allow_nan else ~np.isfinite(arr)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
