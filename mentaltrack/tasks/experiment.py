@@ -588,13 +588,14 @@ def run_experiment(
     Notes
     -----
     Jobs: each learning tracker is trained in as many batches of runs as
-    there are jobs -- one fewer when trackers that do not learn have trips
-    to run, so that one core tests while the others train -- but not in
-    batches of fewer than 4 runs (a vectorised batch costs little more than
-    one run) nor of more than 16 (a batch's memory stays bounded); each
-    batch runs the whole curriculum and then its test trips. The trips of a
-    tracker that does not learn are one job per stage and batch of at most
-    8 runs (:func:`evaluate_runs`), dispatched after the trainings. Records are
+    there are jobs, but not in batches of fewer than 4 runs (a vectorised
+    batch costs little more than one run) nor of more than 16 (a batch's
+    memory stays bounded); each batch runs the whole curriculum and then its
+    test trips. The trips of a tracker that does not learn are one job per
+    stage and batch of at most 8 runs (:func:`evaluate_runs`), dispatched
+    after the trainings: every core trains first, then every core tests
+    (keeping a core for the tests while another trains all the runs leaves
+    it idle whenever the training takes longer than the tests). Records are
     written by the calling process as results arrive, so an interrupted call
     keeps every finished run. Trained models are kept too (as arrays plus
     JSON, by the spec's :class:`~mentaltrack.tasks.store.ModelCodec`, in
@@ -643,9 +644,6 @@ def _sweep(
         width = max(1, int(joblib.effective_n_jobs(jobs_n)))
         tasks, trips = [], []  # training batches first: they take longest
         training: list[str] = []  # one entry per training batch still running
-        # with trips of trackers that do not learn to run, one core is kept for them
-        others = any(available[n].train is None for n, _, _ in missing)
-        train_width = max(1, width - 1) if others else width
         for name in config.trackers:
             spec = available[name]
             mine = [(k, r) for (n, k, r) in missing if n == name]
@@ -657,7 +655,7 @@ def _sweep(
                         trips.append(joblib.delayed(_test_batch)(config, spec, k, batch, caller))
             else:
                 runs = sorted({r for _, r in mine})
-                for chunk in _chunks(runs, train_width):
+                for chunk in _chunks(runs, width):
                     want = tuple((k, r) for k, r in mine if r in chunk)
                     keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
                     cached = ({} if store is None else
