@@ -48,13 +48,30 @@ work; main's learning loop, before issue 9's online loop):
   then 60 single-trip jobs; a worker imports numpy, joblib and mentaltrack
   (0.3 s) and, for an EKF trip of stage 3, filterpy (0.65 s).
 - after: trips of one tracker and stage are stepped for up to 8 runs at
-  once (one ``model.f`` for all), ``model.bearing`` computes bearings only
-  (29 us); one core trains while the other tests (a timeline of the
-  defaults: trips of the EKF and the MPC done on one worker after 10 s
-  while the other trains main's learner for 20 s under load). With main's
-  learner the training is the critical path: 10 runs in one batch take
-  13-20 s here, so the defaults cannot reach 5 s; issue 9's online loop
-  trains the 3 stages x 10 runs in about 3 s in one process.
+  once (one ``model.f`` for all; 10 runs of a stage: EKF 0.17-0.47 s, MPC
+  0.45 s, against 0.28-0.88 s and 0.58 s one run at a time, same process),
+  ``model.bearing`` computes bearings only (29 us instead of 61),
+  ``check_array`` takes a float64 array as it is; the sweep trains on every
+  core, then tests on every core, trips in jobs of up to 8 runs (a timeline:
+  both training batches of 5 runs end together, the 12 trip jobs follow on
+  both workers). Keeping one core for the tests while the other trains all
+  10 runs was tried and dropped: in its timeline the testing worker was done
+  after 10.3 s and idle until the training ended at 20.7 s (main's learner,
+  load 3).
+- sittings after, all on a loaded machine (the load average of the other
+  engineers' work rose from 1.9 to 4.8 during them; no two agree to better
+  than a factor 2): with the core kept for the tests, defaults 20.1 s (4.0x
+  the target) and ``--jobs 1`` 24.8 s (1.23x), then 31.5 and 26.9 s (0.85x);
+  models kept (no training) 7.2 s, all runs kept 1.6 s; ``--quick`` 4.4 s
+  (2.2x its target), models kept 3.2 s, ``--quick --jobs 2`` slower than one
+  job (5.9 against 5.3 s: two workers' start-up). With main's learner the
+  training is the critical path (about 13 s of the defaults' 20 s): 5 s
+  cannot be met. Issue 9's online loop trains the 3 stages x 10 runs in
+  about 3 s in one process (5 runs 2.0 s); what is left then is the trips
+  (about 5 s of CPU over the two cores for the EKF and MPC, the trackers'
+  own steps: filterpy, the QP and their per-step checks), the figures (1 s:
+  matplotlib's import 0.45 s, 4 PNGs 0.5 s) and start-up (0.3 s per
+  interpreter, filterpy 0.65 s in the worker that steps the EKF in stage 3).
 """
 
 from __future__ import annotations
