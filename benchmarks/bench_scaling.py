@@ -22,6 +22,23 @@ rows. Usage::
 ``--quick`` scales the CI smoke configuration instead (``reproduce --quick``,
 short trips, a small training budget). Needs psutil (installed with the
 ``distributed`` extra, as Dask is).
+
+One sitting (main's learning loop; 2 cores shared with other work, load
+average 1.8 at the start and up to 5.6 during it)::
+
+     runs   wall s  peak MiB   s/run  MiB/run  marginal s/run
+       10    24.83       307   2.483    30.67
+       20    59.05       353   2.953    17.64           3.422
+       40   107.78       401   2.695    10.02           2.436
+       80   180.20       519   2.252     6.48           1.810
+    fitted exponent of time   against runs:  0.94
+    fitted exponent of memory against runs:  0.25
+    80 runs on a local Dask cluster of 2 workers: 148.23 s, 559 MiB; default
+    pool 180.20 s, 519 MiB (Dask / pool: time 0.82x, memory 1.08x)
+
+Memory is mostly the interpreters (about 300 MiB for the command and two
+workers); the records add about 3 MiB per 10 runs. Training batches hold at
+most 16 runs, trip jobs 8, so neither grows with the number of runs.
 """
 
 from __future__ import annotations
