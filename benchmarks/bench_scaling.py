@@ -37,8 +37,9 @@ average 1.8 at the start and up to 5.6 during it)::
     pool 180.20 s, 519 MiB (Dask / pool: time 0.82x, memory 1.08x)
 
 Memory is mostly the interpreters (about 300 MiB for the command and two
-workers); the records add about 3 MiB per 10 runs. Training batches hold at
-most 16 runs, trip jobs 8, so neither grows with the number of runs.
+workers); the rest grows with the size of a training batch (5 runs at 10
+runs, 16 at 80), which is bounded at 16 runs, and trip jobs hold at most 8
+runs, so the peak levels off; the records kept are about 3 kB a trip.
 """
 
 from __future__ import annotations
