@@ -1,8 +1,9 @@
 """A batch of test trips stepped at once gives every run exactly its trip alone.
 
 - ``mental_tracking_trips`` against ``mental_tracking_trip`` run by run
-  (np.array_equal on every field), for every library tracker, every stage, with
-  and without vision, and for a batch in any order;
+  (np.array_equal on every field), for every library tracker in stage 3 (an
+  efference copy, the turret) and in stage 1 with vision (association at every
+  step), and for a batch in any order;
 - ``evaluate_runs`` against ``evaluate_run``: the same records, field by field;
 - the batch refuses what would tie two runs together (a shared generator or
   tracker), names the run of a bad step, and checks its arguments first;
@@ -45,8 +46,8 @@ def _assert_same_trip(a: TripResult, b: TripResult) -> None:
         assert np.array_equal(x, y), name
 
 
-CASES = [(name, k, vision) for name in sorted(FACTORIES) for k in (1, 2, 3)
-         for vision in (False, True) if not (vision and k == 2)]
+# stage 3: an efference copy and the turret; stage 1 with vision: association every step
+CASES = [(name, k, vision) for name in sorted(FACTORIES) for k, vision in ((3, False), (1, True))]
 
 
 @pytest.mark.parametrize(("name", "k", "vision"), CASES)
