@@ -64,10 +64,11 @@ def _forbid_computing(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("ExperimentResult.load computed or wrote something")
 
-    for name in ("run_experiment", "_sweep", "evaluate_run", "_train_and_test", "_test_one",
-                 "mental_tracking_trip"):
+    for name in ("run_experiment", "_sweep", "evaluate_run", "evaluate_runs", "_train_and_test",
+                 "_test_batch", "mental_tracking_trips"):
         monkeypatch.setattr(experiment, name, refuse)
-    monkeypatch.setattr(protocol, "mental_tracking_trip", refuse)
+    for name in ("mental_tracking_trip", "mental_tracking_trips"):
+        monkeypatch.setattr(protocol, name, refuse)
     for name in ("save_record", "save_models", "write_json", "write_arrays", "commit",
                  "_recover"):
         monkeypatch.setattr(Store, name, refuse)
