@@ -8,7 +8,12 @@ scene file) and writes ``DIR/summary.json``,
 and ``DIR/trackers.png``; finished runs are kept in ``DIR/runs/`` and a rerun
 skips them. ``mentaltrack variants --out DIR`` runs the beyond-the-paper
 experiments (curriculum, active/passive locomotion with and without vision, a
-landmark cup).
+landmark cup). ``mentaltrack develop --out DIR [--runs N] [--seed S] [--conditions
+NAMES] [--preset paper|library] [--quick]`` measures development over experience:
+the learned tracker's test at checkpoints during learning, per training
+condition, and writes ``DIR/development.json``, ``DIR/development.csv``,
+``DIR/development.png`` and ``DIR/conditions.png``; finished (condition, run)
+units are kept in ``DIR/development/``.
 
 Bad arguments -- a tracker, a number, an output folder that is a file, a sweep
 too large for this machine's memory or disk -- give a one-line error on stderr
@@ -33,6 +38,9 @@ _BACKENDS = ("loky", "threading", "dask")
 _DEFAULT_TRACKERS = "learned,ekf,mpc,still"  # kept equal to config.TRACKER_NAMES (a test checks)
 _LEARNING = ("online", "scripted")  # kept equal to config.LEARNING_LOOPS (a test checks)
 _PRESETS = ("paper", "library")  # kept equal to config.PRESET_NAMES (a test checks)
+# kept equal to development.DEVELOPMENT_CONDITIONS (a test checks)
+_CONDITIONS = ("active-tracking", "active-still", "passive-tracking", "passive-still", "gradual",
+               "staged")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -59,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     Returns
     -------
     argparse.ArgumentParser
-        With the subcommands ``reproduce`` and ``variants``.
+        With the subcommands ``reproduce``, ``variants`` and ``develop``.
     """
     parser = _Parser(
         prog="mentaltrack",
@@ -121,25 +129,39 @@ def build_parser() -> argparse.ArgumentParser:
         "writes variants.json and variants.png. Resumable like reproduce.",
     )
     common(var, "10")
+    dev = sub.add_parser(
+        "develop",
+        help="measure development over experience: the test at checkpoints during learning",
+        description="Train the learned tracker online under each condition (active or passive "
+        "locomotion x tracking or still gaze during training, gradual maturation, the staged "
+        "curriculum) and test frozen copies of its networks at log-spaced checkpoints; "
+        "writes development.json, development.csv, development.png and conditions.png. "
+        "Resumable: finished (condition, run) units are kept in DIR/development/.",
+    )
+    dev.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    dev.add_argument("--runs", type=int, default=None, metavar="N",
+                     help="runs (seeds) per condition (default 10; with --quick, 2)")
+    dev.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default 0)")
+    dev.add_argument("--conditions", default=",".join(_CONDITIONS), metavar="NAMES",
+                     help=f"comma-separated conditions (default all: "
+                     f"{','.join(_CONDITIONS)})")
+    dev.add_argument("--preset", default="paper", choices=_PRESETS,
+                     help="the learned tracker's hyperparameters (default paper)")
+    dev.add_argument("--quick", action="store_true",
+                     help="the CI smoke run: 2 runs, short trips, small training budget")
+    dev.add_argument("--jobs", type=int, default=None, metavar="N",
+                     help="parallel jobs (default: all local cores; with --quick, 1)")
+    dev.add_argument("--backend", default=None, choices=_BACKENDS,
+                     help="joblib backend (default loky; dask needs the 'distributed' extra)")
+    dev.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                     help="with --backend dask: address of a running Dask scheduler")
+    dev.add_argument("--no-progress", dest="progress", action="store_false",
+                     help="hide the progress bar")
     return parser
 
 
-def _check_args(args: argparse.Namespace) -> dict:
-    """Validate the parsed arguments; return what the command needs (no heavy import)."""
-    from mentaltrack.tasks.config import TRACKER_NAMES
-    from mentaltrack.tasks.registry import EXTRA_TRACKER_NAMES
-
-    names = [n.strip() for n in args.trackers.split(",")]
-    known = TRACKER_NAMES + EXTRA_TRACKER_NAMES
-    if not all(names):
-        raise _UsageError(f"argument --trackers: empty name in {args.trackers!r}")
-    bad = [n for n in names if n not in known]
-    if bad:
-        raise _UsageError(
-            f"argument --trackers: unknown tracker {bad[0]!r} (choose from {', '.join(known)})"
-        )
-    if len(set(names)) != len(names):
-        raise _UsageError(f"argument --trackers: repeated name in {args.trackers!r}")
+def _check_common(args: argparse.Namespace) -> None:
+    """The checks every command shares: runs, seed, jobs, backend, the output folder."""
     if args.runs is not None and args.runs <= 0:
         raise _UsageError(f"argument --runs: must be >= 1, got {args.runs}")
     if args.seed < 0:
@@ -156,10 +178,64 @@ def _check_args(args: argparse.Namespace) -> dict:
                 "argument --backend: dask needs the 'distributed' extra "
                 "(pip install 'mentaltrack[distributed]')"
             ) from None
-    out = args.out
-    if not out:
+    if not args.out:
         raise _UsageError("argument --out: must be a folder, got ''")
-    _check_writable(out)
+    _check_writable(args.out)
+
+
+def _check_develop_args(args: argparse.Namespace) -> dict:
+    """Validate ``develop``'s arguments; return its configuration (before any work)."""
+    from mentaltrack.tasks.development import DEVELOPMENT_CONDITIONS, DevelopmentConfig
+
+    names = [n.strip() for n in args.conditions.split(",")]
+    if not all(names):
+        raise _UsageError(f"argument --conditions: empty name in {args.conditions!r}")
+    bad = [n for n in names if n not in DEVELOPMENT_CONDITIONS]
+    if bad:
+        raise _UsageError(f"argument --conditions: unknown condition {bad[0]!r} (choose from "
+                          f"{', '.join(DEVELOPMENT_CONDITIONS)})")
+    if len(set(names)) != len(names):
+        raise _UsageError(f"argument --conditions: repeated name in {args.conditions!r}")
+    _check_common(args)
+    from mentaltrack.tasks.config import ExperimentConfig
+
+    changes: dict = {"seed": args.seed, "preset": args.preset}
+    if args.runs is not None:
+        changes["runs"] = args.runs
+    try:
+        base = ExperimentConfig.quick(**changes) if args.quick else ExperimentConfig(**changes)
+        config = DevelopmentConfig(base=base, conditions=tuple(names))
+    except (TypeError, ValueError) as exc:
+        raise _UsageError(f"bad configuration: {exc}") from None
+    from mentaltrack.tasks.development import _check_arguments
+
+    try:
+        _check_arguments(config, args.out, args.jobs, args.backend, args.progress)
+    except ValueError as exc:
+        raise _UsageError(f"argument --runs: {exc}") from None
+    return {"config": config}
+
+
+def _check_args(args: argparse.Namespace) -> dict:
+    """Validate the parsed arguments; return what the command needs (no heavy import)."""
+    if args.command == "develop":
+        return _check_develop_args(args)
+    from mentaltrack.tasks.config import TRACKER_NAMES
+    from mentaltrack.tasks.registry import EXTRA_TRACKER_NAMES
+
+    names = [n.strip() for n in args.trackers.split(",")]
+    known = TRACKER_NAMES + EXTRA_TRACKER_NAMES
+    if not all(names):
+        raise _UsageError(f"argument --trackers: empty name in {args.trackers!r}")
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise _UsageError(
+            f"argument --trackers: unknown tracker {bad[0]!r} (choose from {', '.join(known)})"
+        )
+    if len(set(names)) != len(names):
+        raise _UsageError(f"argument --trackers: repeated name in {args.trackers!r}")
+    _check_common(args)
+    out = args.out
     checked = {"trackers": tuple(names), "scene": _read_scene(args.scene)}
     config = checked["config"] = _config(args, checked)  # the whole configuration, before any work
     from mentaltrack.tasks.experiment import check_resources
@@ -257,6 +333,20 @@ def _report(result: object, out: str) -> str:
     return "\n".join([head, *lines])
 
 
+def _develop_report(result: object, out: str) -> str:
+    computed = len(result.computed)  # type: ignore[attr-defined]
+    total = len(result.runs)  # type: ignore[attr-defined]
+    lines = [f"mentaltrack: wrote {out} ({computed} of {total} (condition, run) units computed, "
+             f"{total - computed} reused)"]
+    for name, t in result.trajectories.items():  # type: ignore[attr-defined]
+        tr = t.transition
+        when = ("never" if tr is None else
+                f"median run at {tr.median} steps ({tr.transitioned} of {tr.runs} runs)")
+        lines.append(f"  {name:17s} correct {t.correct[0].mean:.0%} -> {t.correct[-1].mean:.0%};"
+                     f" transition: {when}")
+    return "\n".join(lines)
+
+
 def _run(args: argparse.Namespace, checked: dict) -> int:
     config = checked["config"]
     if args.jobs is None and args.quick and args.backend is None:
@@ -270,6 +360,12 @@ def _run(args: argparse.Namespace, checked: dict) -> int:
             result = reproduce(config, store.root, n_jobs=args.jobs, backend=args.backend,
                                progress=args.progress)
             print(_report(result, args.out))
+        elif args.command == "develop":
+            from mentaltrack.tasks.development import develop
+
+            dev = develop(config, store.root, n_jobs=args.jobs, backend=args.backend,
+                          progress=args.progress)
+            print(_develop_report(dev, args.out))
         else:
             from mentaltrack.tasks.variants import run_variants, write_variants
 
@@ -334,8 +430,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{sub}: error: argument --out: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        kept = "development" if args.command == "develop" else "runs"
         print(f"{sub}: interrupted; finished runs are kept in "
-              f"{os.path.join(args.out, 'runs')} - rerun the same command to resume",
+              f"{os.path.join(args.out, kept)} - rerun the same command to resume",
               file=sys.stderr)
         return 130
 

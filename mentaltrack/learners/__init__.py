@@ -12,6 +12,9 @@ The learned half of the library (DESIGN section 2, "Networks"):
   :class:`World` the robot acts in (it returns only what a robot senses) and
   the loop :class:`OnlineLearning`, whose state is explicit
   (:class:`OnlineState`) and whose stream can be recorded (:class:`Stream`);
+  training conditions (:class:`OnlineExperience`: passive or active
+  locomotion, gaze tracking or still) and gradual development
+  (:class:`Maturation`);
 - :mod:`~mentaltrack.learners.training` -- :class:`DistalTeacher`, the
   scikit-learn-style trainer: forward model first on its prediction error,
   then the inverse model through the frozen forward model, with the paper's
@@ -47,6 +50,9 @@ from mentaltrack.learners.models import LearnedPair, rescale_weights
 from mentaltrack.learners.networks import ACTIVATIONS, Layout, NetworkSpec, Scaling
 from mentaltrack.learners.online import (
     GAZE_CONDITIONS,
+    LOCOMOTION_CONDITIONS,
+    MATURATION_CURVES,
+    Maturation,
     OnlineExperience,
     OnlineLearning,
     OnlineState,
@@ -73,6 +79,8 @@ __all__ = [
     "CURRICULUM_SCHEDULES",
     "DISTAL_ERRORS",
     "GAZE_CONDITIONS",
+    "LOCOMOTION_CONDITIONS",
+    "MATURATION_CURVES",
     "OPTIMIZERS",
     "PHASES",
     "PRESETS",
@@ -85,6 +93,7 @@ __all__ = [
     "InverseModel",
     "LearnedPair",
     "Layout",
+    "Maturation",
     "NetworkSpec",
     "OnlineExperience",
     "OnlineLearning",

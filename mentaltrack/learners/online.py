@@ -60,7 +60,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,6 +69,7 @@ import numpy as np
 from mentaltrack.dynamics import TURRET, RobotModel, base_displacement, wrap_angle
 from mentaltrack.dynamics._validation import (
     check_int,
+    check_interval,
     check_nonnegative,
     check_positive,
 )
@@ -93,6 +94,9 @@ from mentaltrack.sensors import (
 
 __all__ = [
     "GAZE_CONDITIONS",
+    "LOCOMOTION_CONDITIONS",
+    "MATURATION_CURVES",
+    "Maturation",
     "OnlineExperience",
     "Sensed",
     "Episode",
@@ -105,11 +109,166 @@ __all__ = [
 
 #: Values of ``OnlineExperience(gaze=...)``.
 GAZE_CONDITIONS: tuple[str, ...] = ("tracking", "still")
+#: Values of ``OnlineExperience(locomotion=...)`` (besides None: as the abilities say).
+LOCOMOTION_CONDITIONS: tuple[str, ...] = ("active", "passive")
+#: Values of ``Maturation(curve=...)``.
+MATURATION_CURVES: tuple[str, ...] = ("logistic", "linear", "step")
 #: Streams derived from a run's seed (:func:`derived_seed` purposes).
 _WORLD_STREAM, _ROBOT_STREAM = 10, 11
 
 
 # ============================================================== configuration
+@dataclass(frozen=True)
+class Maturation:
+    """Abilities that mature with experience: gradual motor development (DESIGN section 7).
+
+    Instead of the paper's three discrete stages, two abilities grow along a
+    curve of the experience ``s`` (world steps since learning began), from
+    stage 1's (the head alone serves the gaze, the robot is carried) to the
+    world's own abilities (its mature body):
+
+    - the body's share of the gaze, ``body_share(s) = c_body(s) * b``, ``b``
+      the mature synergy share (0 when the body does not serve the gaze);
+    - the share of self-produced locomotion, the probability that an
+      episode's locomotion is the robot's own, ``p_self(s) = c_self(s)``
+      (0 when the mature robot does not move itself).
+
+    Both are drawn per episode, at its first step.
+
+    Parameters
+    ----------
+    body_midpoint : float
+        Experience at which the body's curve is half way, world steps (>= 0).
+    self_midpoint : float
+        Experience at which the self-produced locomotion's curve is half way,
+        world steps (>= 0).
+    width : float
+        How gradual the growth is, world steps (> 0): the logistic's scale;
+        half the ramp of ``"linear"``; unused by ``"step"``.
+    curve : {"logistic", "linear", "step"}
+        The shape of both curves (Notes).
+    tolerance : float
+        The abilities count as mature once both curves are within
+        ``tolerance`` of 1, in (0, 1).
+
+    Notes
+    -----
+    With midpoint :math:`m` and width :math:`w` each curve is, for
+    :math:`s \\ge 0`,
+
+    - ``"logistic"``: :math:`c(s) = (\\sigma((s - m)/w) - \\sigma(-m/w)) /
+      (1 - \\sigma(-m/w))`, :math:`\\sigma(z) = 1/(1 + e^{-z})`: the logistic
+      shifted and scaled to start at exactly 0 (stage 1) and to tend to 1;
+      :math:`c(m) \\approx 1/2` when :math:`m \\gg w`;
+    - ``"linear"``: :math:`c(s) = \\min(1, \\max(0, (s - m + w) / (2w)))`, a
+      ramp from :math:`m - w` to :math:`m + w`;
+    - ``"step"``: :math:`c(s) = 1` from :math:`s = m` on, else 0 (discrete
+      stages: the paper's development on a fixed timetable).
+
+    A :class:`World` whose experience matures starts each network's stop rule
+    only once the abilities are mature (:attr:`World.mature_step`): no network
+    stops learning while the body it serves is still changing. Its step
+    budget applies throughout.
+    """
+
+    body_midpoint: float
+    self_midpoint: float
+    width: float = 250.0
+    curve: str = "logistic"
+    tolerance: float = 0.01
+
+    def __post_init__(self) -> None:
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("body_midpoint", check_nonnegative("body_midpoint", self.body_midpoint))
+        set_("self_midpoint", check_nonnegative("self_midpoint", self.self_midpoint))
+        set_("width", check_positive("width", self.width))
+        if not isinstance(self.curve, str) or self.curve not in MATURATION_CURVES:
+            raise ValueError(f"curve must be one of {MATURATION_CURVES}, got {self.curve!r}")
+        set_("tolerance", check_interval("tolerance", self.tolerance, 0.0, 1.0))
+
+    def progress(self, steps: Any, midpoint: float) -> np.ndarray:
+        """One curve at the given experience, in [0, 1].
+
+        Parameters
+        ----------
+        steps : array_like, shape (...)
+            Experience, world steps (>= 0).
+        midpoint : float
+            The curve's midpoint, world steps (``body_midpoint`` or
+            ``self_midpoint``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...)
+            :math:`c(s)` of the Notes.
+        """
+        s = np.asarray(steps, dtype=float)
+        m, w = float(midpoint), self.width
+        if self.curve == "step":
+            return (s >= m).astype(float)
+        if self.curve == "linear":
+            return np.clip((s - m + w) / (2.0 * w), 0.0, 1.0)
+        sig = lambda z: 0.5 * (1.0 + np.tanh(0.5 * z))  # noqa: E731 - the logistic, overflow-free
+        s0 = sig(-m / w)
+        return np.clip((sig((s - m) / w) - s0) / (1.0 - s0), 0.0, 1.0)
+
+    def shares(self, steps: Any, abilities: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+        """Each run's share of self-produced locomotion and body share of the gaze.
+
+        Parameters
+        ----------
+        steps : array_like, shape (R,)
+            Each run's experience, world steps.
+        abilities : sequence of Abilities, length R
+            Each run's mature abilities.
+
+        Returns
+        -------
+        p_self : numpy.ndarray, shape (R,)
+            Probability that the locomotion is self-produced.
+        body_share : numpy.ndarray, shape (R,)
+            The turret's share of the gaze command.
+        """
+        mature_self = np.array([float(a.self_locomotion) for a in abilities])
+        mature_body = np.array([a.body_share if a.body_rotation else 0.0 for a in abilities])
+        return (mature_self * self.progress(steps, self.self_midpoint),
+                mature_body * self.progress(steps, self.body_midpoint))
+
+    def mature_step(self, episode_steps: int) -> int:
+        """The first episode start from which both curves are within ``tolerance`` of 1.
+
+        Parameters
+        ----------
+        episode_steps : int
+            Steps per episode (the abilities are drawn at each episode's start).
+
+        Returns
+        -------
+        int
+            A multiple of ``episode_steps``, world steps.
+        """
+        T = check_int("episode_steps", episode_steps, minimum=1)
+        ok = lambda n: all(float(self.progress(n * T, m)) >= 1.0 - self.tolerance  # noqa: E731
+                           for m in (self.body_midpoint, self.self_midpoint))
+        hi = 1
+        while not ok(hi):  # every curve reaches 1 - tolerance: at most ~log2(steps) doublings
+            hi *= 2
+        lo = 0
+        while lo < hi:  # the first episode start where both are mature (the curves grow)
+            mid = (lo + hi) // 2
+            lo, hi = (lo, mid) if ok(mid) else (mid + 1, hi)
+        return lo * T
+
+    def to_dict(self) -> dict:
+        """The fields as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+        """
+        return dataclasses.asdict(self)
+
+
 @dataclass(frozen=True)
 class OnlineExperience:
     """How the world gives the robot its experience while it learns online.
@@ -138,6 +297,17 @@ class OnlineExperience:
         from the predicted performance error.
     target : int
         Slot of the target cup (centred at each episode start).
+    locomotion : {"active", "passive"} or None
+        Who moves the robot while it learns: None (default) as each run's
+        abilities say; ``"active"`` the robot itself (an efference copy of
+        its command reaches the networks); ``"passive"`` an external agent
+        (the networks' locomotion input is zero). The world's abilities are
+        those of the run with ``self_locomotion`` set accordingly. A training
+        condition of Acredolo, Adams & Goodwyn (1984).
+    maturation : Maturation, dict or None
+        Gradual development: the abilities grow with experience along a
+        curve (:class:`Maturation`, or a dict of its fields); None (default)
+        the abilities are the run's from the start.
 
     Notes
     -----
@@ -151,6 +321,8 @@ class OnlineExperience:
     speed_tau: float = 3.0
     gaze: str = "tracking"
     target: int = 0
+    locomotion: str | None = None
+    maturation: Maturation | None = None
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -161,6 +333,17 @@ class OnlineExperience:
         if self.gaze not in GAZE_CONDITIONS:
             raise ValueError(f"gaze must be one of {GAZE_CONDITIONS}, got {self.gaze!r}")
         set_("target", check_int("target", self.target, minimum=0))
+        if self.locomotion is not None and self.locomotion not in LOCOMOTION_CONDITIONS:
+            raise ValueError(f"locomotion must be None or one of {LOCOMOTION_CONDITIONS}, got "
+                             f"{self.locomotion!r}")
+        if isinstance(self.maturation, Mapping):
+            try:
+                set_("maturation", Maturation(**self.maturation))
+            except TypeError as exc:
+                raise TypeError(f"maturation has a bad entry: {exc}") from None
+        elif self.maturation is not None and not isinstance(self.maturation, Maturation):
+            raise TypeError(f"maturation must be a Maturation, a dict of its fields or None, "
+                            f"got {type(self.maturation).__name__}")
 
     def to_dict(self) -> dict:
         """The fields as a JSON-ready dict.
@@ -337,7 +520,9 @@ class World:
         given the world step at which each run's episode starts (array (R,)),
         returns per run the probability that the episode's locomotion is
         self-produced and the turret's share of the gaze, in [0, 1]. Default:
-        each run's ``abilities`` (share 0 or 1; ``body_share`` when the body
+        ``config.maturation``'s curves when it has one
+        (:meth:`Maturation.shares`, not together with ``schedule``), else each
+        run's ``abilities`` (share 0 or 1; ``body_share`` when the body
         serves the gaze, else 0).
 
     Notes
@@ -352,6 +537,9 @@ class World:
     :meth:`RobotModel.f` does (rates and angles clipped) and adds the head's
     angles to those bearings. A test checks the result against iterating
     :meth:`RobotModel.f` and :meth:`RobotModel.g`.
+
+    With ``config.locomotion`` set, ``abilities`` are the runs' with
+    ``self_locomotion`` replaced (``"active"``: True, ``"passive"``: False).
     """
 
     model: RobotModel
@@ -375,6 +563,13 @@ class World:
         if not isinstance(config, OnlineExperience):
             raise TypeError(f"config must be an OnlineExperience, got {type(config).__name__}")
         object.__setattr__(self, "config", config)
+        if config.locomotion is not None:  # who moves the robot while it learns
+            own = config.locomotion == "active"
+            object.__setattr__(self, "abilities", tuple(
+                dataclasses.replace(a, self_locomotion=own) for a in self.abilities))
+        if self.schedule is not None and config.maturation is not None:
+            raise ValueError("schedule must be None when config.maturation is given (both "
+                             "say how the abilities grow)")
         camera = Camera(self.model) if self.camera is None else self.camera
         if not isinstance(camera, Camera):
             raise TypeError(f"camera must be a Camera, got {type(camera).__name__}")
@@ -412,6 +607,16 @@ class World:
     def n_cups(self) -> int:
         """Number of cups ``m``."""
         return self.model.n_landmarks
+
+    @property
+    def mature_step(self) -> int:
+        """World step from which the abilities are mature (0 without ``config.maturation``).
+
+        :meth:`Maturation.mature_step` of the episodes; the online loop starts
+        the stop rules there.
+        """
+        m = self.config.maturation
+        return 0 if m is None else m.mature_step(self.config.episode_steps)
 
     def gaze_limit(self, body_share: Any) -> np.ndarray:
         """The largest gaze rate each run's synergy realises, rad/s.
@@ -464,7 +669,9 @@ class World:
             odo[r] = g.standard_normal((T, 2))
             noise[r] = g.standard_normal((T + 1, 3 * m))
             draw[r] = g.uniform()
-        if self.schedule is None:
+        if self.config.maturation is not None:
+            p_self, share = self.config.maturation.shares(np.full(R, step), self.abilities)
+        elif self.schedule is None:
             p_self = np.array([float(a.self_locomotion) for a in self.abilities])
             share = np.array([a.body_share if a.body_rotation else 0.0 for a in self.abilities])
         else:
@@ -746,7 +953,9 @@ class OnlineLearning:
     instead. A network stops when its error was below the threshold for
     ``patience`` consecutive learning steps, or after ``max_steps`` world
     steps of its training; in ``"sequential"`` phases the inverse model's
-    training starts at the step after the forward model's ends.
+    training starts at the step after the forward model's ends. In a world
+    whose abilities mature (:class:`Maturation`) the consecutive steps are
+    counted only from :attr:`World.mature_step` on.
     """
 
     def __init__(self, teacher: Any, world: World, init: Sequence[LearnedPair] | None = None
@@ -892,6 +1101,7 @@ class OnlineLearning:
         t_start = time.perf_counter()
         h, world, k = self.h, self.world, self._k
         sequential, still = h.phases == "sequential", world.config.gaze == "still"
+        mature = world.mature_step  # the stop rules count from here (0: from the start)
         s = state  # frozen: every update below makes new arrays, the caller's state is kept
         ws, sensed, frame, joints, rest = s.world, s.sensed, s.frame, s.joints, s.rest
         wf, wi, mom_f, mom_i = (s.forward_weights, s.inverse_weights, s.forward_moments,
@@ -954,7 +1164,7 @@ class OnlineLearning:
             # 5. the optimiser steps, then the stop rules
             wf, mom_f = k.update(0, wf, fwd, mom_f, book)
             wi, mom_i = k.update(1, wi, inv, mom_i, book)
-            book.record_step(fwd, inv, sequential)
+            book.record_step(fwd, inv, sequential, counting=step >= mature)
             if not (np.isfinite(wf).all() and np.isfinite(wi).all()):
                 bad = np.flatnonzero(~(np.isfinite(wf).all(axis=1) & np.isfinite(wi).all(axis=1)))
                 raise FloatingPointError(f"online learning: the weights of run(s) {bad.tolist()} "
@@ -1039,6 +1249,28 @@ class OnlineLearning:
                                       _ro(final), _ro(curve), int(self.h.record_every),
                                       float(state.wall_time)))
         return TrainingResult(phases[0], phases[1], _ro(state.updates.copy()))
+
+    def experience(self, state: OnlineState) -> np.ndarray:
+        """World steps each run has learnt for: from the start until both networks stopped.
+
+        Parameters
+        ----------
+        state : OnlineState
+            A state of this loop.
+
+        Returns
+        -------
+        numpy.ndarray of int, shape (R,)
+            Steps of a run still learning: ``state.step``; of a run done: the
+            world step at which its last network stopped (the forward plus the
+            inverse model's steps in ``"sequential"`` phases, the larger of
+            the two in ``"concurrent"`` ones).
+        """
+        if not isinstance(state, OnlineState):
+            raise TypeError(f"state must be an OnlineState, got {type(state).__name__}")
+        steps = state.steps.sum(axis=1) if self.h.phases == "sequential" else \
+            state.steps.max(axis=1)
+        return np.where(state.active.any(axis=1), state.step, steps).astype(np.int64)
 
     def reference_errors(self, state: OnlineState) -> dict:
         """What the forward model's step error means, in its units (rad²).
@@ -1224,8 +1456,12 @@ class _Book:
         self.rows = np.arange(len(self.active))[:, None]
         self.nets = np.arange(2)[None, :]
 
-    def record_step(self, fwd: _Step, inv: _Step, sequential: bool) -> None:
-        """Count this step's errors; stop the networks that met their rule or their budget."""
+    def record_step(self, fwd: _Step, inv: _Step, sequential: bool, counting: bool = True
+                    ) -> None:
+        """Count this step's errors; stop the networks that met their rule or their budget.
+
+        ``counting`` False (abilities still maturing): no step counts towards the stop rule.
+        """
         on = self.active.copy()
         learn = np.stack([fwd.learn, inv.learn], axis=-1) & on
         error = np.stack([fwd.error, inv.error], axis=-1)
@@ -1236,8 +1472,8 @@ class _Book:
         self.c_n[rows, nets, blk] += learn
         at = self.updates % self.patience
         self.last[rows, nets, at] = np.where(learn, error, self.last[rows, nets, at])
-        self.count = np.where(learn, np.where(judged < self.threshold, self.count + 1, 0),
-                              self.count)
+        self.count = np.where(learn & counting,
+                              np.where(judged < self.threshold, self.count + 1, 0), self.count)
         self.updates = self.updates + learn
         self.steps = self.steps + on
         met = on & (self.count >= self.patience)

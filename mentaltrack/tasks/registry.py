@@ -269,6 +269,27 @@ def _learned_check(config: ExperimentConfig) -> None:
     _learned_setup(config)
 
 
+def _learned_data(config: ExperimentConfig, abilities: Abilities, seeds: Sequence[Any]
+                  ) -> tuple[Any, Any]:
+    """The learned tracker's teacher and what it learns from, for a batch of runs.
+
+    Online (``config.learning == "online"``) a
+    :class:`~mentaltrack.learners.World` of the runs; scripted, their
+    experience generated beforehand. (``tasks.development`` advances the same
+    world in steps.)
+    """
+    from mentaltrack.learners import World, generate_experience
+
+    teacher, exp_config = _learned_setup(config)
+    camera, odometry = instruments(config)
+    model = config.scene.robot_model(config.robot)
+    if config.learning == "online":
+        return teacher, World(model, abilities, list(seeds), exp_config, camera=camera,
+                              odometry=odometry)
+    return teacher, generate_experience(model, abilities, list(seeds), exp_config,
+                                        camera=camera, odometry=odometry)
+
+
 def _learned_train(ctx: TrainContext) -> list[Trained]:
     """Distal-teacher training of one stage for a batch of runs (NumPy, vectorised).
 
@@ -276,18 +297,8 @@ def _learned_train(ctx: TrainContext) -> list[Trained]:
     :class:`~mentaltrack.learners.World` of the batch's runs; scripted, on
     experience generated for them beforehand.
     """
-    from mentaltrack.learners import World, generate_experience
-
     cfg = ctx.config
-    teacher, exp_config = _learned_setup(cfg)
-    camera, odometry = instruments(cfg)
-    model = cfg.scene.robot_model(cfg.robot)
-    if cfg.learning == "online":
-        data: Any = World(model, ctx.abilities, list(ctx.seeds), exp_config, camera=camera,
-                          odometry=odometry)
-    else:
-        data = generate_experience(model, ctx.abilities, list(ctx.seeds), exp_config,
-                                   camera=camera, odometry=odometry)
+    teacher, data = _learned_data(cfg, ctx.abilities, ctx.seeds)
     teacher.fit(data, init=None if ctx.init is None else list(ctx.init))
     res, ref = teacher.result_, teacher.reference_errors_
     out = []

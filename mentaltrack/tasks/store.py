@@ -14,6 +14,9 @@ for users):
   :class:`Trained` per trained (stage, run) of a learning tracker (``s = 0``
   for the all-at-once training), as a checksummed archive of arrays plus JSON
   (format ``mentaltrack.model``; :func:`mentaltrack.learners.io.encode_archive`);
+- ``DIR/development/<unit key>/<condition>-run<r>.json`` -- one finished
+  (condition, run) unit of ``mentaltrack develop``, as checksummed JSON
+  (format ``mentaltrack.development-run``, :mod:`mentaltrack.tasks.development`);
 - the outputs of each command (``summary.json``, ``choices.csv``, figures,
   ``variants.json`` ...) at the top, with ``DIR/<command>.manifest.json``, the
   digest of each of them, written last (:meth:`Store.commit`).
@@ -765,7 +768,8 @@ class Store:
                 _finish_commit(self._root, journal, journal.name[len(".commit-"):])
         for staging in self._root.glob(".staging-*"):
             shutil.rmtree(staging, ignore_errors=True)
-        for folder in (*self._root.glob("runs/*"), *self._root.glob("models/*")):
+        for folder in (*self._root.glob("runs/*"), *self._root.glob("models/*"),
+                       *self._root.glob("development/*")):
             if folder.is_dir():
                 for tmp in folder.iterdir():
                     if _TEMPORARY.match(tmp.name) and tmp.is_file():
