@@ -203,8 +203,11 @@ def _check_develop_args(args: argparse.Namespace) -> dict:
     if args.runs is not None:
         changes["runs"] = args.runs
     try:
-        base = ExperimentConfig.quick(**changes) if args.quick else ExperimentConfig(**changes)
-        config = DevelopmentConfig(base=base, conditions=tuple(names))
+        if args.quick:
+            config = DevelopmentConfig.quick(base=ExperimentConfig.quick(**changes),
+                                             conditions=tuple(names))
+        else:
+            config = DevelopmentConfig(base=ExperimentConfig(**changes), conditions=tuple(names))
     except (TypeError, ValueError) as exc:
         raise _UsageError(f"bad configuration: {exc}") from None
     from mentaltrack.tasks.development import _check_arguments

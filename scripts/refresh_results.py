@@ -286,15 +286,16 @@ def render(summaries: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def readme_section(text: str) -> str:
-    """The README's results section, markers included."""
-    a, b = text.index(BEGIN), text.index(END) + len(END)
+def readme_section(text: str, begin: str = BEGIN, end: str = END) -> str:
+    """The README's section between two markers (the results by default), markers included."""
+    a, b = text.index(begin), text.index(end) + len(end)
     return text[a:b] + "\n"
 
 
-def write_readme(section: str) -> None:
+def write_readme(section: str, begin: str = BEGIN, end: str = END) -> None:
+    """Replace the README's section between two markers (the results by default)."""
     text = README.read_text()
-    a, b = text.index(BEGIN), text.index(END) + len(END)
+    a, b = text.index(begin), text.index(end) + len(end)
     README.write_text(text[:a] + section.rstrip("\n") + text[b:])
 
 

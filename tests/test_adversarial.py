@@ -514,8 +514,48 @@ entry("save_figure", lambda k: __import__("mentaltrack.tasks.figures", fromlist=
       {"fig": "object", "path": lambda v: [("jpeg", _tmp() / "out.jpeg", ValueError),
                                            ("no-suffix", _tmp() / "out", ValueError)]})
 
+# ------------------------------------------------------- development (issue 10)
+entry("Maturation", _dc("mentaltrack.learners.Maturation"),
+      lambda: {"body_midpoint": 100.0, "self_midpoint": 200.0},
+      {"body_midpoint": "nonnegative", "self_midpoint": "nonnegative", "width": "positive",
+       "curve": "str_choice", "tolerance": "unit"}, optional=("width", "curve", "tolerance"))
+entry("OnlineExperience", _dc("mentaltrack.learners.OnlineExperience"), lambda: {},
+      {"locomotion": "str_choice",
+       "maturation": lambda v: [("int", 3, TypeError), ("bad entry", {"speed": 1}, TypeError)]},
+      optional=("locomotion", "maturation"))
+entry("DevelopmentConfig", _dc("mentaltrack.tasks.DevelopmentConfig"),
+      lambda: {"base": _cfg(training=_TINY_TRAINING)},
+      {"base": "object", "n_checkpoints": "int1", "first_checkpoint": "int1",
+       "maturation": "object",
+       "conditions": lambda v: [("unknown", ("crawling",), ValueError),
+                                ("str", "staged", TypeError), ("empty", (), ValueError)]},
+      optional=("n_checkpoints", "first_checkpoint", "maturation", "conditions"))
+entry("run_development", lambda k: _tasks().run_development(**k),
+      lambda: {"config": _dev_cfg(), "n_jobs": 1},
+      {"config": lambda v: [("str", "quick", TypeError), ("experiment", _cfg(), TypeError)],
+       "n_jobs": lambda v: [("zero", 0, ValueError), ("float", 1.5, TypeError)],
+       "backend": lambda v: [("int", 3, TypeError)], "progress": "bool",
+       "out": lambda v: [("file", _a_file(), ValueError), ("int", 3, TypeError)]},
+      optional=("n_jobs", "backend", "progress", "out"))
+entry("transition_step",
+      lambda k: __import__("mentaltrack.tasks.development", fromlist=["x"]).transition_step(**k),
+      lambda: {"steps": [0, 10], "rates": [_rate(), _rate()], "threshold": 0.35},
+      {"threshold": "unit",
+       "rates": lambda v: [("short", v[:1], ValueError), ("floats", [0.5, 0.6], TypeError)]})
 
 # ------------------------------------------------------------ helpers of the table
+_TINY_TRAINING = {"teacher": {"forward_stop": {"max_steps": 60},
+                              "inverse_stop": {"max_steps": 40}},
+                  "experience": {"episode_steps": 50}}
+
+
+def _dev_cfg() -> Any:
+    return _tasks().DevelopmentConfig(base=_cfg(training=_TINY_TRAINING), n_checkpoints=3,
+                                      conditions=("passive-still",))
+
+
+def _rate() -> Any:
+    return _tasks().Rate(0.5, 0.4, 0.6)
 @functools.cache
 def _tmp() -> Path:
     import tempfile

@@ -11,7 +11,7 @@ from eroding, in a second or two:
   target written with its full ``mentaltrack.`` path names a real object;
 - the API reference (``docs/api.md``) lists every public function and class of
   every public module of the library;
-- the analysis notebooks are the five expected ones, stored without outputs,
+- the analysis notebooks are the six expected ones, stored without outputs,
   with their parameters (plain assignments of literals) in a first code cell
   tagged ``parameters``;
 - ``docs/conf.py`` executes pages and fails the build on a cell error.
@@ -44,6 +44,7 @@ EXPECTED_NOTEBOOKS = (
     "03_three_cups",
     "04_trackers_compared",
     "05_beyond_the_paper",
+    "06_development",
 )
 ROLE = re.compile(r"\{(func|class|meth|attr|data|mod)\}`([^`]+)`")
 CODE_CELL = re.compile(r"^```\{code-cell\}[^\n]*\n(.*?)^```", re.S | re.M)

@@ -11,6 +11,9 @@
 - :func:`run_experiment` -- the resumable sweep over trackers, stages and runs (``experiment``);
 - :func:`reproduce` -- the paper's experiment and its outputs (``reproduction``);
 - :func:`run_variants` -- the beyond-the-paper variants (``variants``);
+- :func:`develop`, :func:`run_development`, :class:`DevelopmentConfig` --
+  development over experience: the test at checkpoints during learning, per
+  training condition (``development``);
 - :class:`ThreeCupsEnv` -- the trip as a gymnasium environment, registered as
   ``mentaltrack/ThreeCups-v0``, and :class:`TrackerPolicy` -- any tracker as its
   policy (``environment``; needs gymnasium, the ``rl`` extra, and is imported
@@ -21,6 +24,7 @@ import importlib.util
 from typing import TYPE_CHECKING, Any
 
 from mentaltrack.tasks.config import ExperimentConfig
+from mentaltrack.tasks.development import DevelopmentConfig, develop, run_development
 from mentaltrack.tasks.experiment import run_experiment
 from mentaltrack.tasks.protocol import TripResult, mental_tracking_trip
 from mentaltrack.tasks.registry import TrackerSpec
@@ -54,6 +58,9 @@ __all__ = [
     "Variant",
     "run_variants",
     "variant_grid",
+    "DevelopmentConfig",
+    "develop",
+    "run_development",
     "ThreeCupsEnv",
     "TrackerPolicy",
     "Episode",
