@@ -140,12 +140,22 @@ def render(sweeps: dict[str, dict]) -> str:
                      f"{_list([_steps(C[n]['transition_pooled_steps']) for n in made])} steps.")
     never = [n for n in conds if C[n]["transition_pooled_steps"] is None]
     if never:
+        clear = [n for n in never if any(lo > ego for lo in C[n]["correct"]["lo"])]
+        stops = [C[n]["experience"]["median"] for n in never]
         lines.append(
             f"{'No condition' if not made else _list([f'`{n}`' for n in never])} "
             f"{'makes' if not made or len(never) == 1 else 'make'} the transition: "
-            + ("every" if not made else "their") + " correct rate stays within reach of the "
-            f"egocentric rule's {_pct(ego)} at every checkpoint, and the learning stops (the "
-            "stop rule) after a few thousand steps.")
+            + ("the lower end of the interval of the correct rate is at or below the egocentric "
+               f"rule's {_pct(ego)} at every checkpoint" if not clear else
+               f"{_list([f'`{n}`' for n in clear])} clear{'s' if len(clear) == 1 else ''} the "
+               f"egocentric rule's {_pct(ego)} at some checkpoint but not for good")
+            + f"; learning stops (the stop rule) after a median of {_steps(min(stops))} to "
+            f"{_steps(max(stops))} steps.")
+    agree = [C[n]["agree_egocentric"]["mean"][last] for n in conds]
+    lines.append(
+        f"At the end the choices agree with the egocentric prediction at {_pct(min(agree))} to "
+        f"{_pct(max(agree))}: neither egocentric (a tracker whose head keeps still relative to "
+        "its body agrees at 100%) nor allocentric.")
     acr = [n for n in ("active-tracking", "active-still", "passive-tracking", "passive-still")
            if n in C]
     if len(acr) == 4:
@@ -173,10 +183,13 @@ def render(sweeps: dict[str, dict]) -> str:
         B = b["conditions"]
         lb = len(b["checkpoints"]) - 1
         madeb = [n for n in conds if n in B and B[n]["transition_pooled_steps"] is not None]
+        single = [B[n]["experience"]["max"] for n in conds if n in B
+                  and n not in ("staged", "gradual")]
+        others = f", {_steps(max(single))} for the others" if single else ""
         lines.append(
             f"Without the stop rule (`scripts/refresh_development.py`'s second sweep: every "
             f"network trains its whole budget, {_steps(b['checkpoints'][-1])} world steps for "
-            "`staged` and `gradual`, a third of it for the others) the conditions end at "
+            f"`staged` and `gradual`{others}) the conditions end at "
             + _list([f"{_pct(B[n]['correct']['mean'][lb])} (`{n}`)" for n in conds if n in B])
             + ("; " + _list([f'`{n}`' for n in madeb]) + " then "
                + ("makes" if len(madeb) == 1 else "make") + " the transition."

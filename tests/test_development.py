@@ -297,6 +297,32 @@ def test_the_sweep_is_the_functions_resumable_and_recomputes_damaged_units(tmp_p
         assert run_development(cfg, tmp_path, n_jobs=1).computed == ()
 
 
+def test_an_interrupted_sweep_keeps_its_finished_units_and_resumes_bit_for_bit(
+        tmp_path, monkeypatch, sweep):
+    import mentaltrack.tasks.development as development
+
+    job, calls = development._job, []
+
+    def interrupted(*args, **kwargs):
+        calls.append(args[1])
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return job(*args, **kwargs)
+
+    cfg = sweep.config
+    monkeypatch.setattr(development, "_job", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_development(cfg, tmp_path, n_jobs=1)
+    monkeypatch.setattr(development, "_job", job)
+    kept = sorted(p.name for p in (tmp_path / "development").rglob("*.json"))
+    assert kept == [f"{calls[0]}-run0.json", f"{calls[0]}-run1.json"]
+    resumed = run_development(cfg, tmp_path, n_jobs=1)
+    assert len(resumed.computed) == 4 and all(c != calls[0] for c, _ in resumed.computed)
+    a, b = resumed.to_dict(), sweep.to_dict()
+    a.pop("seconds"), b.pop("seconds")
+    assert a == b
+
+
 def test_the_outputs(tmp_path, checkpointed, sweep):
     cfg = sweep.config
     result = sweep

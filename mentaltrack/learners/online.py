@@ -49,6 +49,14 @@ near the resting posture by proprioception), phase 2 the inverse model in the
 loop through the frozen forward model; ``"concurrent"`` -- both from the
 first step, the inverse model driving the gaze.
 
+Training conditions are fields of :class:`OnlineExperience`: who moves the
+robot while it learns (``locomotion``: as the abilities say, the robot itself,
+or an external agent), what the gaze does during the moves (``gaze``: the
+robot's own tracking, or the head held still), and gradual development
+(``maturation``, a :class:`Maturation`: the body's share of the gaze and the
+share of self-produced locomotion grow with experience; the stop rules start
+once the abilities are mature).
+
 Randomness: the world draws each episode from its own stream, and the
 learner its exploration per episode from another, both derived from the
 run's seed and the episode's index; nothing depends on other runs or on

@@ -74,7 +74,7 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.dynamics._validation import check_int
-from mentaltrack.learners.online import Maturation, OnlineExperience
+from mentaltrack.learners import Maturation, OnlineExperience
 from mentaltrack.tasks.config import ExperimentConfig, run_seed, stage_abilities
 from mentaltrack.tasks.experiment import (
     _chunks,
@@ -113,10 +113,11 @@ DEVELOPMENT_CONDITIONS: tuple[str, ...] = (
 #: The stage of the test trip at every checkpoint: self-produced locomotion, no vision.
 TEST_STAGE = 3
 #: The ``gradual`` condition's maturation: the body's share of the gaze half grown at 2 000
-#: world steps, self-produced locomotion at 2 600, each over about an episode (500 steps):
-#: where, on average, the default run's ``staged`` curriculum moves to stage 2 and to stage 3
-#: (``docs/results/default``: after 1 968 and 2 585 steps), so that the two differ in how the
-#: abilities change (smoothly or at once), not when.
+#: world steps, self-produced locomotion at 2 600, each rising from 10% to 90% over about
+#: 2 200 steps (4.4 widths of 500, four episodes): half way where, on average, the default
+#: run's ``staged`` curriculum moves to stage 2 and to stage 3 (``docs/results/default``:
+#: after 1 968 and 2 585 steps), so that the two differ in how the abilities change
+#: (smoothly or at once), not when.
 DEFAULT_MATURATION = Maturation(body_midpoint=2000.0, self_midpoint=2600.0, width=500.0)
 
 _TRACKER = "learned"
@@ -887,8 +888,9 @@ class DevelopmentResult:
             ``transition_pooled_steps``, ``run_transition_steps``, ``runs``,
             ``experience`` (``{"median", "min", "max"}`` world steps learnt),
             ``config_key`` and ``config`` (its
-            :class:`~mentaltrack.tasks.ExperimentConfig`) -- then ``config``
-            (this sweep's) and ``seconds``.
+            :class:`~mentaltrack.tasks.ExperimentConfig`), and for ``staged``
+            ``stage_starts`` (the mean experience at which each stage began)
+            -- then ``config`` (this sweep's) and ``seconds``.
         """
         scene = self.config.base.scene
         out: dict[str, Any] = {
