@@ -23,7 +23,16 @@ The learned half of the library (DESIGN section 2, "Networks"):
 - :mod:`~mentaltrack.learners.curriculum` -- the stages trained
   independently, as a curriculum (1 -> 2 -> 3) or all at once
   (:func:`train_stages`);
-- :mod:`~mentaltrack.learners.io` -- one-file, atomic save and load.
+- :mod:`~mentaltrack.learners.io` -- one-file, atomic save and load;
+- :mod:`~mentaltrack.learners.sequences` -- the robot's own stream as
+  stretches of consecutive steps (:class:`Sequences`), what the memory models
+  learn from;
+- :mod:`~mentaltrack.learners.rollout` -- the forward model trained on
+  K-step rollouts of itself, back-propagation through time
+  (:class:`RolloutTeacher`, :class:`RolloutModel`);
+- :mod:`~mentaltrack.learners.elman` -- an Elman recurrent forward model
+  whose hidden state remembers the cups, trained "starting small" or on full
+  length (:class:`ElmanNetwork`, :class:`ElmanTeacher`, :class:`ElmanModel`).
 
 The PyTorch modules :class:`ForwardModel` and :class:`InverseModel` are
 imported on first use (``mentaltrack.learners.ForwardModel``), so importing
@@ -34,6 +43,15 @@ from typing import Any
 
 from mentaltrack.learners.curriculum import SCHEDULES as CURRICULUM_SCHEDULES
 from mentaltrack.learners.curriculum import StageTraining, train_stages
+from mentaltrack.learners.elman import (
+    ELMAN_SCHEDULES,
+    ElmanModel,
+    ElmanNetwork,
+    ElmanResult,
+    ElmanSpec,
+    ElmanTeacher,
+    length_schedule,
+)
 from mentaltrack.learners.experience import (
     Experience,
     ExperienceConfig,
@@ -55,6 +73,8 @@ from mentaltrack.learners.online import (
     World,
     WorldState,
 )
+from mentaltrack.learners.rollout import RolloutModel, RolloutResult, RolloutTeacher, rollout_loss
+from mentaltrack.learners.sequences import Sequences
 from mentaltrack.learners.training import (
     DISTAL_ERRORS,
     OPTIMIZERS,
@@ -72,6 +92,7 @@ __all__ = [
     "ACTIVATIONS",
     "CURRICULUM_SCHEDULES",
     "DISTAL_ERRORS",
+    "ELMAN_SCHEDULES",
     "GAZE_CONDITIONS",
     "OPTIMIZERS",
     "PHASES",
@@ -79,6 +100,11 @@ __all__ = [
     "SCHEDULES",
     "STOP_UNITS",
     "DistalTeacher",
+    "ElmanModel",
+    "ElmanNetwork",
+    "ElmanResult",
+    "ElmanSpec",
+    "ElmanTeacher",
     "Experience",
     "ExperienceConfig",
     "ForwardModel",
@@ -90,8 +116,12 @@ __all__ = [
     "OnlineLearning",
     "OnlineState",
     "PhaseResult",
+    "RolloutModel",
+    "RolloutResult",
+    "RolloutTeacher",
     "Scaling",
     "Sensed",
+    "Sequences",
     "StageTraining",
     "StopRule",
     "Stream",
@@ -102,8 +132,10 @@ __all__ = [
     "derived_seed",
     "gaze_limits",
     "generate_experience",
+    "length_schedule",
     "load_pairs",
     "rescale_weights",
+    "rollout_loss",
     "save_pairs",
     "train_stages",
 ]

@@ -862,7 +862,7 @@ class OnlineLearning:
         """
         return self._advance(state, steps, record=False)[0]
 
-    def record(self, state: OnlineState, steps: int | None = None
+    def record(self, state: OnlineState, steps: int | None = None, *, learn: bool = True
                ) -> tuple[OnlineState, Stream]:
         """:meth:`advance`, keeping the stream of the steps taken.
 
@@ -872,6 +872,13 @@ class OnlineLearning:
             Where to start (left unchanged).
         steps : int, optional
             World steps to take; ``None``: until every run is done.
+        learn : bool
+            Whether the networks learn. ``False`` (``steps`` then required):
+            the robot acts with its networks as they are -- the inverse
+            model's command plus exploration drives the gaze, no babbling --
+            and nothing learns or counts towards a stop rule; the stream of a
+            trained robot's own behaviour (what the memory models of
+            :mod:`mentaltrack.learners.memory` learn from).
 
         Returns
         -------
@@ -879,9 +886,9 @@ class OnlineLearning:
         stream : Stream
             One row per step taken.
         """
-        return self._advance(state, steps, record=True)
+        return self._advance(state, steps, record=True, learn=learn)
 
-    def _advance(self, state: OnlineState, steps: int | None, record: bool
+    def _advance(self, state: OnlineState, steps: int | None, record: bool, learn: bool = True
                  ) -> tuple[OnlineState, Stream | None]:
         if not isinstance(state, OnlineState):
             raise TypeError(f"state must be an OnlineState, got {type(state).__name__}")
@@ -889,6 +896,10 @@ class OnlineLearning:
             raise ValueError(f"state must hold {self.world.n_runs} runs, got "
                              f"{state.forward_weights.shape[0]}")
         limit = None if steps is None else check_int("steps", steps, minimum=0)
+        if not isinstance(learn, (bool, np.bool_)):
+            raise TypeError(f"learn must be a bool, got {learn!r}")
+        if not learn and limit is None:
+            raise ValueError("steps must be given when learn is False (nothing stops the loop)")
         t_start = time.perf_counter()
         h, world, k = self.h, self.world, self._k
         sequential, still = h.phases == "sequential", world.config.gaze == "still"
@@ -909,7 +920,7 @@ class OnlineLearning:
 
             bar = tqdm(total=limit if limit is not None else int(book.max_steps.sum()),
                        desc="online learning", unit="step", leave=False)
-        while book.active.any() and (limit is None or taken < limit):
+        while (book.active.any() or not learn) and (limit is None or taken < limit):
             if bar is not None and taken % 256 == 0:
                 bar.update(taken - bar.n)
                 bar.set_postfix(learning=int(book.active.any(axis=1).sum()))
@@ -918,7 +929,7 @@ class OnlineLearning:
             x_i = k.inverse_inputs(y0, u_m)
 
             # 1. the gaze command: babbling (phase 1), else the inverse model's own + exploration
-            babbling = sequential & book.active[:, 0]
+            babbling = sequential & book.active[:, 0] & learn
             u_inverse = (k.command(wi, x_i) if record or not babbling.all()
                          else np.zeros(len(y0)))
             u_v = np.where(babbling,
@@ -939,7 +950,7 @@ class OnlineLearning:
             #    both frames (this step's sample and, with minibatches, replayed ones), the
             #    inverse model on the target's distal error
             sample = k.sample(x_i, u_v, y0, vis0, frame1.bearing, frame1.visible)
-            if memory is not None:
+            if memory is not None and learn:
                 memory[k.runs, mem_size % memory.shape[1]] = sample
                 mem_size = mem_size + 1
                 pick = (noise[:, t, 2:] * np.minimum(mem_size, memory.shape[1])[:, None]
@@ -947,14 +958,15 @@ class OnlineLearning:
                 batch = np.concatenate([sample[:, None], memory[k.runs[:, None], pick]], axis=1)
             else:
                 batch = sample[:, None]
-            fwd = k.forward(wf, batch) if book.active[:, 0].any() else k.idle(wf)
+            fwd = k.forward(wf, batch) if learn and book.active[:, 0].any() else k.idle(wf)
             inv = (k.inverse(wi, wf, x_i, batch, frame1.bearing, frame1.visible)
-                   if book.active[:, 1].any() else k.idle(wi))
+                   if learn and book.active[:, 1].any() else k.idle(wi))
 
             # 5. the optimiser steps, then the stop rules
-            wf, mom_f = k.update(0, wf, fwd, mom_f, book)
-            wi, mom_i = k.update(1, wi, inv, mom_i, book)
-            book.record_step(fwd, inv, sequential)
+            if learn:
+                wf, mom_f = k.update(0, wf, fwd, mom_f, book)
+                wi, mom_i = k.update(1, wi, inv, mom_i, book)
+                book.record_step(fwd, inv, sequential)
             if not (np.isfinite(wf).all() and np.isfinite(wi).all()):
                 bad = np.flatnonzero(~(np.isfinite(wf).all(axis=1) & np.isfinite(wi).all(axis=1)))
                 raise FloatingPointError(f"online learning: the weights of run(s) {bad.tolist()} "

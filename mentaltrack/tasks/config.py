@@ -262,8 +262,9 @@ class ExperimentConfig:
         if len(set(names)) != len(names):
             raise ValueError(f"trackers must not repeat a name, got {self.trackers!r}")
         for n in names:
-            if not n.replace("_", "").isalnum():
-                raise ValueError(f"trackers must be names of letters, digits and '_', got {n!r}")
+            if not n.replace("_", "").replace("-", "").isalnum() or n[0] == "-":
+                raise ValueError(f"trackers must be names of letters, digits, '_' and '-' (not "
+                                 f"first), got {n!r}")
         set_("trackers", names)
         if isinstance(self.stages, (str, bytes)) or not isinstance(self.stages, Sequence):
             raise TypeError(f"stages must be a sequence of 1, 2, 3, got {self.stages!r}")

@@ -11,6 +11,7 @@ configuration against them.
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ import numpy as np
 
 from mentaltrack.dynamics import Abilities
 from mentaltrack.sensors import Camera, Odometry
-from mentaltrack.tasks.config import ExperimentConfig, instruments
+from mentaltrack.tasks.config import ExperimentConfig, instruments, json_ready
 from mentaltrack.tasks.store import PLAIN_DATA, ModelCodec, Trained
 from mentaltrack.trackers.base import MentalTracker
 
@@ -32,10 +33,18 @@ __all__ = [
     "tracker_specs",
     "resolve_specs",
     "LEARNED_PAIR",
+    "ROLLOUT_MODEL",
+    "ELMAN_MODEL",
+    "MEMORY_TRACKER_NAMES",
+    "STREAM_STEPS",
 ]
 
 #: Further trackers that can be named but are not run by default.
-EXTRA_TRACKER_NAMES: tuple[str, ...] = ("servo", "ukf")
+EXTRA_TRACKER_NAMES: tuple[str, ...] = ("servo", "ukf", "learned-rollout", "elman",
+                                        "elman-full")
+#: The learned trackers with a memory (DESIGN section 8): their one-step networks are the
+#: ``learned`` tracker's, so each differs from it in its memory only.
+MEMORY_TRACKER_NAMES: tuple[str, ...] = ("learned-rollout", "elman", "elman-full")
 #: Smallest measurement noise given to a filter (a filter needs R > 0), rad or m.
 _NOISE_FLOOR = 1e-6
 
@@ -174,8 +183,25 @@ def tracker_specs() -> dict[str, TrackerSpec]:
     -------
     dict of str to TrackerSpec
         ``learned``, ``ekf``, ``mpc``, ``servo``, ``still`` (the null tracker:
-        the head keeps still relative to the body) and ``ukf`` (the
-        dead-reckoning tracker on filterpy's UnscentedKalmanFilter).
+        the head keeps still relative to the body), ``ukf`` (the
+        dead-reckoning tracker on filterpy's UnscentedKalmanFilter) and the
+        learned trackers with a memory: ``learned-rollout`` (the learned
+        networks, the forward model then trained on K-step rollouts of
+        itself), ``elman`` (an Elman recurrent forward model trained
+        "starting small") and ``elman-full`` (the same, trained on full-length
+        windows from the start).
+
+    Notes
+    -----
+    The memory trackers train, per stage, the ``learned`` tracker's networks
+    exactly (the same seeds: the one-step networks of ``learned``), let the
+    trained robot act on for ``stream_steps`` more steps while it records
+    its stream (online; the scripted loop's recorded experience otherwise),
+    and train their memory on it with their own streams.
+    ``tracker_options[name]`` may hold ``"teacher"`` (hyperparameters of the
+    :class:`~mentaltrack.learners.RolloutTeacher` or
+    :class:`~mentaltrack.learners.ElmanTeacher`) and ``"stream_steps"``
+    (default :data:`STREAM_STEPS`).
     """
     return {
         "learned": TrackerSpec("learned", _learned_build, _learned_train, _learned_check,
@@ -185,6 +211,12 @@ def tracker_specs() -> dict[str, TrackerSpec]:
         "servo": TrackerSpec("servo", _servo_build),
         "still": TrackerSpec("still", _still_build),
         "ukf": TrackerSpec("ukf", _ukf_build),
+        "learned-rollout": TrackerSpec("learned-rollout", _rollout_build, _rollout_train,
+                                       _memory_check, ROLLOUT_MODEL),
+        "elman": TrackerSpec("elman", _elman_build, _elman_train, _memory_check, ELMAN_MODEL),
+        "elman-full": TrackerSpec(
+            "elman-full", functools.partial(_elman_build, name="elman-full"),
+            functools.partial(_elman_train, name="elman-full"), _memory_check, ELMAN_MODEL),
     }
 
 
@@ -215,6 +247,69 @@ def _pair_decode(arrays: Any, meta: dict) -> Any:
 #: :func:`mentaltrack.learners.io.pairs_to_arrays` (the format of
 #: :func:`~mentaltrack.learners.save_pairs`).
 LEARNED_PAIR = ModelCodec("learned-pair", _pair_encode, _pair_decode)
+
+
+def _rollout_encode(model: Any) -> tuple[dict, dict]:
+    from mentaltrack.learners import RolloutModel
+    from mentaltrack.learners.io import pairs_to_arrays
+
+    if not isinstance(model, RolloutModel):
+        raise TypeError(f"the learned-rollout tracker's model must be a RolloutModel, got "
+                        f"{type(model).__name__}")
+    return pairs_to_arrays([model.base, model.pair])
+
+
+def _rollout_decode(arrays: Any, meta: dict) -> Any:
+    from mentaltrack.learners import RolloutModel
+    from mentaltrack.learners.io import pairs_from_arrays
+
+    pairs = pairs_from_arrays(arrays, meta, name="the learned-rollout model")
+    if len(pairs) != 2:
+        raise ValueError(f"the learned-rollout model must hold 2 pairs, got {len(pairs)}")
+    return RolloutModel(*pairs)
+
+
+#: The codec of the ``learned-rollout`` tracker's models: a
+#: :class:`~mentaltrack.learners.RolloutModel` as two pairs (the one-step networks,
+#: then the rollout-trained ones) in the format of :data:`LEARNED_PAIR`.
+ROLLOUT_MODEL = ModelCodec("rollout-model", _rollout_encode, _rollout_decode)
+
+_SCALING_ARRAYS = ("input_offset", "input_scale", "output_offset", "output_scale", "constant")
+
+
+def _elman_encode(model: Any) -> tuple[dict, dict]:
+    from mentaltrack.learners import ElmanModel
+    from mentaltrack.learners.io import pairs_to_arrays
+
+    if not isinstance(model, ElmanModel):
+        raise TypeError(f"the Elman tracker's model must be an ElmanModel, got "
+                        f"{type(model).__name__}")
+    base, meta = pairs_to_arrays([model.base])
+    net = model.network
+    arrays = {f"base_{k}": v for k, v in base.items()}
+    arrays["elman_weights"] = np.asarray(net.weights)
+    arrays.update({f"elman_{k}": np.asarray(getattr(net.scaling, k)) for k in _SCALING_ARRAYS})
+    return arrays, {"base": meta, "elman": net.spec.to_dict()}
+
+
+def _elman_decode(arrays: Any, meta: dict) -> Any:
+    from mentaltrack.learners import ElmanModel, ElmanNetwork, ElmanSpec, Scaling
+    from mentaltrack.learners.io import pairs_from_arrays
+
+    base = pairs_from_arrays({k[5:]: v for k, v in arrays.items() if k.startswith("base_")},
+                             meta["base"], name="the Elman model")
+    if len(base) != 1:
+        raise ValueError(f"the Elman model must hold 1 pair, got {len(base)}")
+    scaling = Scaling(*(arrays[f"elman_{k}"] for k in _SCALING_ARRAYS))
+    network = ElmanNetwork(ElmanSpec(**meta["elman"]), arrays["elman_weights"], scaling)
+    return ElmanModel(base[0], network)
+
+
+#: The codec of the ``elman`` and ``elman-full`` trackers' models: an
+#: :class:`~mentaltrack.learners.ElmanModel` as the one-step pair (arrays
+#: ``base_*``, the format of :data:`LEARNED_PAIR`) and the Elman network
+#: (``elman_weights`` and its scaling ``elman_*``, the architecture in JSON).
+ELMAN_MODEL = ModelCodec("elman-model", _elman_encode, _elman_decode)
 
 
 def _learned_setup(config: ExperimentConfig) -> tuple[Any, Any]:
@@ -269,6 +364,25 @@ def _learned_check(config: ExperimentConfig) -> None:
     _learned_setup(config)
 
 
+def _learned_fit(cfg: ExperimentConfig, abilities: Abilities,
+                 seeds: Sequence[np.random.SeedSequence], init: Sequence[Any] | None
+                 ) -> tuple[Any, Any]:
+    """The distal teacher fitted for a batch of runs, and its World or Experience."""
+    from mentaltrack.learners import World, generate_experience
+
+    teacher, exp_config = _learned_setup(cfg)
+    camera, odometry = instruments(cfg)
+    model = cfg.scene.robot_model(cfg.robot)
+    if cfg.learning == "online":
+        data: Any = World(model, abilities, list(seeds), exp_config, camera=camera,
+                          odometry=odometry)
+    else:
+        data = generate_experience(model, abilities, list(seeds), exp_config,
+                                   camera=camera, odometry=odometry)
+    teacher.fit(data, init=None if init is None else list(init))
+    return teacher, data
+
+
 def _learned_train(ctx: TrainContext) -> list[Trained]:
     """Distal-teacher training of one stage for a batch of runs (NumPy, vectorised).
 
@@ -276,22 +390,17 @@ def _learned_train(ctx: TrainContext) -> list[Trained]:
     :class:`~mentaltrack.learners.World` of the batch's runs; scripted, on
     experience generated for them beforehand.
     """
-    from mentaltrack.learners import World, generate_experience
+    teacher, _ = _learned_fit(ctx.config, ctx.abilities, ctx.seeds, ctx.init)
+    return [Trained(p, info) for p, info in zip(teacher.pairs_, _learned_infos(ctx, teacher),
+                                                strict=True)]
 
+
+def _learned_infos(ctx: TrainContext, teacher: Any) -> list[dict]:
+    """The training facts of each run of a fitted teacher."""
     cfg = ctx.config
-    teacher, exp_config = _learned_setup(cfg)
-    camera, odometry = instruments(cfg)
-    model = cfg.scene.robot_model(cfg.robot)
-    if cfg.learning == "online":
-        data: Any = World(model, ctx.abilities, list(ctx.seeds), exp_config, camera=camera,
-                          odometry=odometry)
-    else:
-        data = generate_experience(model, ctx.abilities, list(ctx.seeds), exp_config,
-                                   camera=camera, odometry=odometry)
-    teacher.fit(data, init=None if ctx.init is None else list(ctx.init))
     res, ref = teacher.result_, teacher.reference_errors_
     out = []
-    for i, pair in enumerate(teacher.pairs_):
+    for i, _pair in enumerate(teacher.pairs_):
         fwd, inv = int(res.forward.steps[i]), int(res.inverse.steps[i])
         info = {
             "steps": fwd + inv,
@@ -310,7 +419,117 @@ def _learned_train(ctx: TrainContext) -> list[Trained]:
         if ref is not None:
             info.update(identity_error=float(ref["identity"][i]),
                         noise_floor=float(ref["noise_floor"]))
-        out.append(Trained(pair, info))
+        out.append(info)
+    return out
+
+
+# ------------------------------------------------------------ memory trackers
+#: World steps the trained robot acts on, recording its stream, before a memory is
+#: trained on it (online learning; 10 episodes of the default 500 steps).
+STREAM_STEPS = 5000
+_MEMORY_KEYS = ("teacher", "stream_steps")
+
+
+def _memory_options(name: str, options: Mapping[str, Any]) -> tuple[Any, int]:
+    """The memory trainer of tracker ``name`` and its stream's length, checked."""
+    from mentaltrack.dynamics._validation import check_int
+    from mentaltrack.learners import ElmanTeacher, RolloutTeacher
+
+    unknown = sorted(set(options) - set(_MEMORY_KEYS))
+    if unknown:
+        raise ValueError(f"tracker_options[{name!r}] must have only the keys {_MEMORY_KEYS}, "
+                         f"got {unknown}")
+    params = dict(options.get("teacher", {}))
+    if not isinstance(params, dict):
+        raise TypeError(f"tracker_options[{name!r}]['teacher'] must be a dict, got {params!r}")
+    if name == "learned-rollout":
+        cls: Any = RolloutTeacher
+    else:
+        cls = ElmanTeacher
+        if name == "elman-full":
+            params = {"schedule": "full", "equal_frames": True, **params}
+    for k in ("betas", "vision_steps"):
+        if isinstance(params.get(k), list):
+            params[k] = tuple(params[k])
+    try:
+        teacher = cls(**params)
+    except TypeError as exc:
+        raise TypeError(f"tracker_options[{name!r}]['teacher'] has a bad entry: {exc}") from None
+    teacher._check() if name == "learned-rollout" else teacher._check(1)  # before any work
+    steps = check_int(f"tracker_options[{name!r}]['stream_steps']",
+                      options.get("stream_steps", STREAM_STEPS), minimum=1)
+    return teacher, steps
+
+
+def _memory_check(config: ExperimentConfig) -> None:
+    _learned_setup(config)
+    for name in MEMORY_TRACKER_NAMES:
+        if name in config.trackers:
+            _memory_options(name, config.tracker_options.get(name, {}))
+
+
+def _memory_base(ctx: TrainContext, name: str) -> tuple[Any, list[Trained], Any]:
+    """The ``learned`` tracker's networks of this stage, their training facts and the stream.
+
+    The networks are trained on ``learned``'s own seeds from the base of the
+    previous stage's model, so they are ``learned``'s, bit for bit.
+    """
+    from mentaltrack.learners import OnlineLearning, Sequences
+    from mentaltrack.tasks.config import run_seed
+
+    cfg = ctx.config
+    teacher_m, stream_steps = _memory_options(name, ctx.options)
+    seeds = [run_seed(cfg, "learned", ctx.stage, r, purpose="train") for r in ctx.runs]
+    init = None if ctx.init is None else [m.base for m in ctx.init]
+    teacher, data = _learned_fit(cfg, ctx.abilities, seeds, init)
+    infos = _learned_infos(ctx, teacher)
+    if cfg.learning == "online":
+        loop = OnlineLearning(teacher, data, init)
+        _, stream = loop.record(teacher.online_state_, stream_steps, learn=False)
+        sequences = Sequences.from_stream(stream)
+    else:
+        sequences = Sequences.from_experience(data)
+    return teacher_m, [Trained(p, i) for p, i in zip(teacher.pairs_, infos, strict=True)], \
+        sequences
+
+
+def _rollout_train(ctx: TrainContext) -> list[Trained]:
+    """The learned networks of the stage, the forward model then trained on K-step rollouts."""
+    from mentaltrack.learners import RolloutModel
+
+    teacher, base, sequences = _memory_base(ctx, "learned-rollout")
+    teacher.fit(sequences, [t.model for t in base], list(ctx.seeds))
+    res = teacher.result_
+    out = []
+    for i, t in enumerate(base):
+        info = dict(t.info, memory={
+            "kind": "rollout", "horizon": res.horizon, "steps": res.steps,
+            "stream_rows": sequences.n_rows, "initial_loss": float(res.initial_loss[i]),
+            "final_loss": float(res.final_loss[i]), "seconds": res.wall_time,
+            "teacher": json_ready(teacher.get_params(), "teacher")})
+        out.append(Trained(RolloutModel(t.model, teacher.pairs_[i]), info))
+    return out
+
+
+def _elman_train(ctx: TrainContext, name: str = "elman") -> list[Trained]:
+    """The learned networks of the stage and an Elman forward model trained on the stream."""
+    from mentaltrack.learners import ElmanModel, Scaling
+
+    teacher, base, sequences = _memory_base(ctx, name)
+    cfg = ctx.config
+    scaling = Scaling.from_limits(cfg.scene.n_cups, cfg.robot, cfg.field_of_view,
+                                  residual=False)
+    init = None if ctx.init is None else [m.network for m in ctx.init]
+    teacher.fit(sequences, scaling, list(ctx.seeds), init=init)
+    res = teacher.result_
+    out = []
+    for i, t in enumerate(base):
+        info = dict(t.info, memory={
+            "kind": "elman", "schedule": res.schedule, "steps": res.steps,
+            "stream_rows": sequences.n_rows, "longest_window": int(res.lengths.max()),
+            "final_loss": float(res.final_loss[i]), "seconds": res.wall_time,
+            "teacher": json_ready(teacher.get_params(), "teacher")})
+        out.append(Trained(ElmanModel(t.model, teacher.networks_[i]), info))
     return out
 
 
@@ -325,6 +544,19 @@ def _learned_build(ctx: BuildContext) -> MentalTracker:
 
     return LearnedTracker(ctx.model, abilities=ctx.abilities, params=ctx.config.robot,
                           **ctx.options)
+
+
+def _rollout_build(ctx: BuildContext) -> MentalTracker:
+    from mentaltrack.trackers.learned import LearnedTracker
+
+    return LearnedTracker(ctx.model.pair, abilities=ctx.abilities, params=ctx.config.robot,
+                          name="learned-rollout")
+
+
+def _elman_build(ctx: BuildContext, name: str = "elman") -> MentalTracker:
+    from mentaltrack.trackers.elman import ElmanTracker
+
+    return ElmanTracker(ctx.model, abilities=ctx.abilities, params=ctx.config.robot, name=name)
 
 
 def _ekf_build(ctx: BuildContext, filter: str = "ekf") -> MentalTracker:

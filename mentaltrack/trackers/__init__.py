@@ -2,6 +2,8 @@
 
 - :class:`MentalTracker` / :class:`TrackerStep` -- the protocol (``base``);
 - :class:`LearnedTracker` -- the Jordan-Rumelhart forward/inverse pair (``learned``);
+- :class:`ElmanTracker` -- an Elman recurrent forward model with the learned inverse
+  model: its hidden state remembers the cups (``elman``);
 - :class:`EKFTracker` -- dead reckoning of the cups in the base frame with filterpy's
   EKF or UKF (``ekf``);
 - :class:`MPCTracker` -- the analytic model with an MPC gaze controller (``mpc``);
@@ -19,6 +21,7 @@ from mentaltrack.trackers.compare import (
     compare_inverse,
 )
 from mentaltrack.trackers.ekf import EKFState, EKFTracker
+from mentaltrack.trackers.elman import ElmanTracker, ElmanTrackerState
 from mentaltrack.trackers.learned import LearnedTracker
 from mentaltrack.trackers.mpc import MPCTracker, MPCTrackerState, match_cups, resect_state
 from mentaltrack.trackers.servo import (
@@ -34,6 +37,8 @@ __all__ = [
     "MentalTracker",
     "TrackerStep",
     "LearnedTracker",
+    "ElmanTracker",
+    "ElmanTrackerState",
     "EKFTracker",
     "EKFState",
     "MPCTracker",

@@ -33,11 +33,29 @@ from mentaltrack.sensors import LabelledObservation, check_observation
 from mentaltrack.trackers.base import TrackerStep
 from mentaltrack.trackers.servo import check_efference_limits, max_gaze_rate
 
-__all__ = ["LearnedTracker", "LearnedTrackerState"]
+__all__ = ["LearnedTracker", "LearnedTrackerState", "slot_order"]
 
 
+def slot_order(n_cups: int, trained_target: int, target: int) -> np.ndarray:
+    """Which of the tracker's slots feeds each of the networks' slots, for a relabelled target.
 
+    Parameters
+    ----------
+    n_cups : int
+        Number of cups ``m``.
+    trained_target : int
+        The slot the networks were trained to centre.
+    target : int
+        The slot the tracker is asked to centre.
 
+    Returns
+    -------
+    numpy.ndarray of int, shape (m,)
+        ``order[i] = (i - trained_target + target) mod m``: the networks see
+        ``y[order]`` and their prediction ``p`` is the belief ``b[order] =
+        p``; ``order[trained_target] = target`` (a cyclic relabelling).
+    """
+    return (np.arange(n_cups) - trained_target + target) % n_cups
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,8 +144,7 @@ class LearnedTracker:
         return self.params.dt
 
     def _order(self, target: int) -> np.ndarray:
-        m = self.n_cups
-        return (np.arange(m) - self.pair.target + target) % m
+        return slot_order(self.n_cups, self.pair.target, target)
 
     def reset(self, observation: LabelledObservation, joints: Any, target: int
               ) -> LearnedTrackerState:
