@@ -8,7 +8,11 @@ scene file) and writes ``DIR/summary.json``,
 and ``DIR/trackers.png``; finished runs are kept in ``DIR/runs/`` and a rerun
 skips them. ``mentaltrack variants --out DIR`` runs the beyond-the-paper
 experiments (curriculum, active/passive locomotion with and without vision, a
-landmark cup).
+landmark cup). ``mentaltrack occlusion --out DIR [--loops 1,2,3,5]`` drives
+blind trips of several loops in stage 3 for every tracker, the learned memories
+(``learned-rollout``, ``elman``, ``elman-full``) against the EKF's information
+bound, and writes ``DIR/occlusion.json``, ``DIR/occlusion.csv`` and
+``DIR/occlusion.png`` (resumable like ``reproduce``).
 
 Bad arguments -- a tracker, a number, an output folder that is a file, a sweep
 too large for this machine's memory or disk -- give a one-line error on stderr
@@ -31,6 +35,10 @@ __all__ = ["main", "build_parser"]
 # generator (joblib.Parallel(return_as="generator_unordered")): not offered.
 _BACKENDS = ("loky", "threading", "dask")
 _DEFAULT_TRACKERS = "learned,ekf,mpc,still"  # kept equal to config.TRACKER_NAMES (a test checks)
+# kept equal to occlusion.OCCLUSION_TRACKERS and DEFAULT_LOOPS (a test checks)
+_OCCLUSION_TRACKERS = "learned,learned-rollout,elman,elman-full,ekf,mpc,still"
+_OCCLUSION_LOOPS = "1,2,3,5"
+_QUICK_LOOPS = "1,2"  # the smoke run's
 _LEARNING = ("online", "scripted")  # kept equal to config.LEARNING_LOOPS (a test checks)
 _PRESETS = ("paper", "library")  # kept equal to config.PRESET_NAMES (a test checks)
 
@@ -59,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     Returns
     -------
     argparse.ArgumentParser
-        With the subcommands ``reproduce`` and ``variants``.
+        With the subcommands ``reproduce``, ``variants`` and ``occlusion``.
     """
     parser = _Parser(
         prog="mentaltrack",
@@ -72,14 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    def common(p: argparse.ArgumentParser, runs_default: str) -> None:
+    def common(p: argparse.ArgumentParser, runs_default: str,
+               trackers: str = _DEFAULT_TRACKERS,
+               also: str = "servo, ukf, learned-rollout, elman, elman-full") -> None:
         p.add_argument("--out", required=True, metavar="DIR", help="output folder")
         p.add_argument("--runs", type=int, default=None, metavar="N",
                        help=f"runs (seeds) per tracker and stage (default {runs_default})")
         p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default 0)")
-        p.add_argument("--trackers", default=_DEFAULT_TRACKERS, metavar="NAMES",
-                       help=f"comma-separated trackers (default {_DEFAULT_TRACKERS}; "
-                       "also: servo, ukf)")
+        p.add_argument("--trackers", default=trackers, metavar="NAMES",
+                       help=f"comma-separated trackers (default {trackers}; also: {also})")
         p.add_argument("--learning", default="online", choices=_LEARNING,
                        help="how the learned tracker learns: online, from its own behaviour "
                        "(default), or scripted, from experience recorded beforehand")
@@ -121,6 +130,18 @@ def build_parser() -> argparse.ArgumentParser:
         "writes variants.json and variants.png. Resumable like reproduce.",
     )
     common(var, "10")
+    occ = sub.add_parser(
+        "occlusion",
+        help="blind trips of several loops: each tracker's memory against the EKF's bound",
+        description="Train the trackers as reproduce does and drive them round the circle "
+        "several times without vision (stage 3); writes occlusion.json, occlusion.csv and "
+        "occlusion.png: the correct rate and the belief error per loop count, the EKF's "
+        "predicted 95% band beside them. Resumable like reproduce.",
+    )
+    common(occ, "10", _OCCLUSION_TRACKERS, "servo, ukf; the EKF always runs: it gives the band")
+    occ.add_argument("--loops", default=None, metavar="K,K,...",
+                     help=f"loop counts to score, comma-separated (default {_OCCLUSION_LOOPS}; "
+                     f"with --quick {_QUICK_LOOPS}); each trip drives the largest")
     return parser
 
 
@@ -161,6 +182,8 @@ def _check_args(args: argparse.Namespace) -> dict:
         raise _UsageError("argument --out: must be a folder, got ''")
     _check_writable(out)
     checked = {"trackers": tuple(names), "scene": _read_scene(args.scene)}
+    if args.command == "occlusion":
+        checked["loops"] = _loops(args)
     config = checked["config"] = _config(args, checked)  # the whole configuration, before any work
     from mentaltrack.tasks.experiment import check_resources
 
@@ -174,6 +197,26 @@ def _check_args(args: argparse.Namespace) -> dict:
     except ValueError as exc:
         raise _UsageError(f"argument --runs: {exc}") from None
     return checked
+
+
+def _loops(args: argparse.Namespace) -> tuple[int, ...]:
+    """The loop counts of ``--loops``, checked."""
+    text = args.loops if args.loops is not None else (_QUICK_LOOPS if args.quick
+                                                      else _OCCLUSION_LOOPS)
+    parts = [t.strip() for t in text.split(",")]
+    try:
+        loops = [int(t) for t in parts]
+    except ValueError:
+        raise _UsageError(f"argument --loops: must be whole numbers >= 1 separated by commas, "
+                          f"got {text!r}") from None
+    if not loops or min(loops) < 1:
+        raise _UsageError(f"argument --loops: must be whole numbers >= 1, got {text!r}")
+    if len(set(loops)) != len(loops):
+        raise _UsageError(f"argument --loops: repeated loop count in {text!r}")
+    if max(loops) > 100:
+        raise _UsageError(f"argument --loops: at most 100 loops (a trip of 100 loops is "
+                          f"50 minutes of blindness), got {max(loops)}")
+    return tuple(sorted(loops))
 
 
 def _read_scene(path: str | None) -> object:
@@ -257,6 +300,21 @@ def _report(result: object, out: str) -> str:
     return "\n".join([head, *lines])
 
 
+def _occlusion_report(result: object, out: str) -> str:
+    loops = result.loops  # type: ignore[attr-defined]
+    computed = len(result.computed)  # type: ignore[attr-defined]
+    total = len(result.records)  # type: ignore[attr-defined]
+    lines = [f"mentaltrack: wrote {os.path.join(out, 'occlusion.json')}, occlusion.csv and "
+             f"occlusion.png ({computed} of {total} trips computed, {total - computed} reused)"]
+    for name, s in result.summaries.items():  # type: ignore[attr-defined]
+        cells = "; ".join(f"{k} loop{'s' if k > 1 else ''}: {r.mean:.0%}"
+                          for k, r in zip(loops, s.correct, strict=True))
+        lines.append(f"  {name:15s} correct {cells}")
+    band = ", ".join(f"{b:.1f}" for b in result.ekf_band)  # type: ignore[attr-defined]
+    lines.append(f"  EKF predicted 95% band of the target's bearing (deg): {band}")
+    return "\n".join(lines)
+
+
 def _run(args: argparse.Namespace, checked: dict) -> int:
     config = checked["config"]
     if args.jobs is None and args.quick and args.backend is None:
@@ -270,6 +328,12 @@ def _run(args: argparse.Namespace, checked: dict) -> int:
             result = reproduce(config, store.root, n_jobs=args.jobs, backend=args.backend,
                                progress=args.progress)
             print(_report(result, args.out))
+        elif args.command == "occlusion":
+            from mentaltrack.tasks.occlusion import occlusion
+
+            occ = occlusion(config, store.root, loops=checked["loops"], n_jobs=args.jobs,
+                            backend=args.backend, progress=args.progress)
+            print(_occlusion_report(occ, args.out))
         else:
             from mentaltrack.tasks.variants import run_variants, write_variants
 

@@ -48,9 +48,11 @@ from mentaltrack.dynamics._validation import (
     check_int,
     check_positive,
 )
+from mentaltrack.learners import _fused
 from mentaltrack.learners.experience import as_seed_sequences, derived_seed
 from mentaltrack.learners.models import LearnedPair
 from mentaltrack.learners.networks import ACTIVATIONS, Scaling, _activate
+from mentaltrack.learners.rollout import _clipped
 from mentaltrack.learners.sequences import Sequences
 
 __all__ = ["ELMAN_SCHEDULES", "ElmanSpec", "ElmanNetwork", "ElmanModel", "ElmanResult",
@@ -492,7 +494,9 @@ class ElmanTeacher:
     windows come from each run's own streams
     (:func:`~mentaltrack.learners.experience.derived_seed` purposes 30, 31), or
     the weights from ``init``; PyTorch runs single-threaded in float64 during
-    the fit, and a run's weights do not depend on the other runs of its batch.
+    the fit (Adam as ``torch.optim.Adam`` computes it, with the library's own
+    optimiser step), and a run's weights do not depend on the other runs of
+    its batch.
     """
 
     _PARAMS = ("hidden", "activation", "shortcut", "schedule", "start_length", "max_length",
@@ -658,8 +662,8 @@ class ElmanTeacher:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            w = torch.tensor(theta, dtype=torch.float64, requires_grad=True)
-            opt = torch.optim.Adam([w], lr=h["lr"])
+            theta = np.array(theta, dtype=np.float64)
+            opt = _fused.Adam(theta.shape, np.float64, (0.9, 0.999), 1e-8)
             blocks = -(-len(lengths) // h["record_every"])
             curve, counts = np.zeros((r, blocks)), np.zeros(blocks)
             bar = None
@@ -673,21 +677,17 @@ class ElmanTeacher:
                 pick = np.stack([ok[g.integers(0, ok.size, h["batch_size"])] for g in gens])
                 see = np.stack([g.integers(v_lo, v_hi + 1, h["batch_size"]) for g in gens])
                 windows = sequences.windows(pick, length)
+                w = torch.from_numpy(theta).requires_grad_()
                 loss = _window_loss(spec, scaling, w, windows, see)
-                opt.zero_grad()
                 (loss / float(np.mean(scaling.output_scale)) ** 2).sum().backward()
-                with torch.no_grad():
-                    if h["max_grad_norm"] is not None:
-                        norm = w.grad.norm(dim=1, keepdim=True)
-                        w.grad.mul_((h["max_grad_norm"] / norm.clamp(min=1e-300)).clamp(max=1.0))
-                opt.step()
+                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step, h["lr"])
                 curve[:, step // h["record_every"]] += loss.detach().numpy()
                 counts[step // h["record_every"]] += 1
                 if bar is not None:
                     bar.update(1)
             if bar is not None:
                 bar.close()
-            final = w.detach().numpy().copy()
+            final = theta
         finally:
             torch.set_num_threads(threads)
         if not np.isfinite(final).all():

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.dynamics._validation import check_int, check_interval, check_positive
+from mentaltrack.learners import _fused
 from mentaltrack.learners.experience import as_seed_sequences, derived_seed
 from mentaltrack.learners.models import LearnedPair
 from mentaltrack.learners.sequences import Sequences
@@ -209,6 +210,15 @@ def rollout_loss(pairs: Sequence[LearnedPair], weights: Any, windows: dict) -> A
     return (total / horizon).mean(-1)
 
 
+def _clipped(grad: np.ndarray, max_norm: float | None) -> np.ndarray:
+    """Each run's gradient (a row) scaled down to ``max_norm`` when longer (a new array)."""
+    grad = np.array(grad, dtype=np.float64)
+    if max_norm is not None:
+        norm = np.sqrt((grad * grad).sum(axis=1, keepdims=True))
+        grad *= np.minimum(1.0, max_norm / np.maximum(norm, 1e-300))
+    return grad
+
+
 # ------------------------------------------------------------------ the teacher
 class RolloutTeacher:
     """Train forward models on K-step rollouts of themselves (BPTT, PyTorch autograd).
@@ -249,7 +259,8 @@ class RolloutTeacher:
     per run, uniformly among the stretches of its stream that stay in one
     episode, from the run's own stream
     (:func:`~mentaltrack.learners.experience.derived_seed` purpose 20), and
-    takes one Adam step (PyTorch's) on :func:`rollout_loss`, divided by the
+    takes one Adam step (as ``torch.optim.Adam`` computes it) on
+    :func:`rollout_loss`, divided by the
     square of the run's mean output scale (the networks' units). PyTorch runs
     single-threaded in float64 during the fit (restored afterwards): a run's
     weights are the same, bit for bit, alone or in any batch of runs.
@@ -378,9 +389,8 @@ class RolloutTeacher:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            w = torch.tensor(np.stack([p.forward_weights for p in pairs]), dtype=torch.float64,
-                             requires_grad=True)
-            opt = torch.optim.Adam([w], lr=h["lr"], betas=h["betas"])
+            theta = np.stack([p.forward_weights for p in pairs]).astype(np.float64)
+            opt = _fused.Adam(theta.shape, np.float64, h["betas"], 1e-8)
             # the loss in the networks' output units (mean output scale of each run)
             unit2 = torch.tensor(np.stack([p.scaling.output_scale for p in pairs]).mean(-1) ** 2)
             n_blocks = -(-h["steps"] // h["record_every"])
@@ -396,14 +406,10 @@ class RolloutTeacher:
                 pick = np.stack([starts[g.integers(0, starts.size, h["batch_size"])]
                                  for g in gens])
                 windows = sequences.windows(pick, h["horizon"])
+                w = torch.from_numpy(theta).requires_grad_()
                 loss = rollout_loss(pairs, w, windows)
-                opt.zero_grad()
                 (loss / unit2).sum().backward()
-                with torch.no_grad():
-                    if h["max_grad_norm"] is not None:
-                        norm = w.grad.norm(dim=1, keepdim=True)
-                        w.grad.mul_((h["max_grad_norm"] / norm.clamp(min=1e-300)).clamp(max=1.0))
-                opt.step()
+                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step, h["lr"])
                 rad2 = loss.detach().numpy()
                 if first is None:
                     first = rad2.copy()
@@ -413,7 +419,7 @@ class RolloutTeacher:
                     bar.update(1)
             if bar is not None:
                 bar.close()
-            wf = w.detach().numpy().copy()
+            wf = theta
         finally:
             torch.set_num_threads(threads)
         if not np.isfinite(wf).all():

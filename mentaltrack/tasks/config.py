@@ -46,6 +46,7 @@ __all__ = [
     "PRESET_NAMES",
     "QUICK_TRAINING",
     "QUICK_ONLINE_TRAINING",
+    "QUICK_MEMORY_OPTIONS",
     "RECORD_FORMAT",
     "ExperimentConfig",
     "stage_abilities",
@@ -74,6 +75,14 @@ QUICK_ONLINE_TRAINING: dict = {
 QUICK_TRAINING: dict = {
     "teacher": {"forward_stop": {"max_steps": 3000}, "inverse_stop": {"max_steps": 1500}},
     "experience": {"n_episodes": 4, "n_steps": 800},
+}
+
+#: The memory trackers' budgets in :meth:`ExperimentConfig.quick` (``tracker_options``
+#: of those named): a short stream, a few optimiser steps on short windows.
+QUICK_MEMORY_OPTIONS: dict = {
+    "learned-rollout": {"teacher": {"steps": 30, "horizon": 10}, "stream_steps": 600},
+    "elman": {"teacher": {"steps": 30, "max_length": 32}, "stream_steps": 600},
+    "elman-full": {"teacher": {"steps": 30, "max_length": 32}, "stream_steps": 600},
 }
 
 #: Version of the on-disk run records (2: checksummed and bound, see tasks.store); part
@@ -343,8 +352,9 @@ class ExperimentConfig:
         Trips take 10 steps between locations (the fewest within the default
         speed limit ``v_max``) instead of 15, and the learned tracker trains
         on :data:`QUICK_ONLINE_TRAINING` (online) or :data:`QUICK_TRAINING`
-        (scripted): a fraction of the paper's budget -- it runs, it does not
-        reproduce the paper.
+        (scripted), the memory trackers named on
+        :data:`QUICK_MEMORY_OPTIONS`: a fraction of the paper's budget -- it
+        runs, it does not reproduce the paper.
 
         Parameters
         ----------
@@ -358,6 +368,10 @@ class ExperimentConfig:
         learning = changes.get("learning", "online")
         quick = QUICK_TRAINING if learning == "scripted" else QUICK_ONLINE_TRAINING
         base: dict[str, Any] = dict(runs=2, steps_per_location=10, training=quick)
+        named = changes.get("trackers", TRACKER_NAMES)
+        memory = {k: v for k, v in QUICK_MEMORY_OPTIONS.items() if k in tuple(named)}
+        if memory:
+            base["tracker_options"] = memory
         base.update(changes)
         return cls(**base)
 

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.dynamics._validation import check_int
+from mentaltrack.sensors import Camera, Odometry
 from mentaltrack.tasks.config import (
     ExperimentConfig,
     instruments,
@@ -52,12 +53,77 @@ from mentaltrack.tasks.store import RunRecord, Store, Trained, check_output_dir
 from mentaltrack.trackers.base import MentalTracker
 
 __all__ = [
+    "build_tracker",
     "evaluate_run",
     "run_experiment",
     "ResourceEstimate",
     "estimate_resources",
     "check_resources",
 ]
+
+
+def build_tracker(
+    config: ExperimentConfig, spec: TrackerSpec, stage: int, run: int, model: Any = None
+) -> tuple[MentalTracker, Camera, Odometry]:
+    """The tracker of one (stage, run), built as the experiment builds it for a trip.
+
+    Parameters
+    ----------
+    config : ExperimentConfig
+        The experiment.
+    spec : TrackerSpec
+        The tracker to build.
+    stage : int
+        Stage number (1, 2 or 3).
+    run : int
+        Run index.
+    model : object, optional
+        The trained model for a learning tracker.
+
+    Returns
+    -------
+    tracker : MentalTracker
+        ``spec.build`` of the stage's abilities, the test's instruments and
+        ``config.tracker_options[spec.name]``, with its own generator
+        (``run_seed(config, name, stage, run, purpose="build")``).
+    camera : Camera
+        The test's camera.
+    odometry : Odometry
+        The test's actuation noise.
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a bad argument, or a builder that does not return a
+        :class:`~mentaltrack.trackers.MentalTracker` of the stage's abilities.
+    """
+    if not isinstance(config, ExperimentConfig):
+        raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
+    if not isinstance(spec, TrackerSpec):
+        raise TypeError(f"spec must be a TrackerSpec, got {type(spec).__name__}")
+    k = check_int("stage", stage)
+    if k not in (1, 2, 3):
+        raise ValueError(f"stage must be 1, 2 or 3, got {k}")
+    r = check_int("run", run, minimum=0)
+    abilities = stage_abilities(config, k)
+    camera, odometry = instruments(config)
+    ctx = BuildContext(
+        config, abilities, k, r, camera, odometry, model,
+        dict(config.tracker_options.get(spec.name, {})),
+        rng=np.random.default_rng(run_seed(config, spec.name, k, r, purpose="build")),
+        dt=config.robot.dt,
+    )
+    tracker = spec.build(ctx)
+    if not isinstance(tracker, MentalTracker):
+        raise TypeError(f"the {spec.name!r} builder must return a MentalTracker, got {tracker!r}")
+    if tracker.abilities.self_locomotion != abilities.self_locomotion or (
+        tracker.abilities.body_rotation != abilities.body_rotation
+    ):
+        raise ValueError(
+            f"the {spec.name!r} builder must return a tracker with abilities {abilities}, got "
+            f"{tracker.abilities}"
+        )
+    return tracker, camera, odometry
 
 
 def evaluate_run(
@@ -90,32 +156,8 @@ def evaluate_run(
     RunRecord
         Deterministic: the same arguments give the same record bit for bit.
     """
-    if not isinstance(config, ExperimentConfig):
-        raise TypeError(f"config must be an ExperimentConfig, got {type(config).__name__}")
-    if not isinstance(spec, TrackerSpec):
-        raise TypeError(f"spec must be a TrackerSpec, got {type(spec).__name__}")
-    k = check_int("stage", stage)
-    if k not in (1, 2, 3):
-        raise ValueError(f"stage must be 1, 2 or 3, got {k}")
-    r = check_int("run", run, minimum=0)
-    abilities = stage_abilities(config, k)
-    camera, odometry = instruments(config)
-    ctx = BuildContext(
-        config, abilities, k, r, camera, odometry, model,
-        dict(config.tracker_options.get(spec.name, {})),
-        rng=np.random.default_rng(run_seed(config, spec.name, k, r, purpose="build")),
-        dt=config.robot.dt,
-    )
-    tracker = spec.build(ctx)
-    if not isinstance(tracker, MentalTracker):
-        raise TypeError(f"the {spec.name!r} builder must return a MentalTracker, got {tracker!r}")
-    if tracker.abilities.self_locomotion != abilities.self_locomotion or (
-        tracker.abilities.body_rotation != abilities.body_rotation
-    ):
-        raise ValueError(
-            f"the {spec.name!r} builder must return a tracker with abilities {abilities}, got "
-            f"{tracker.abilities}"
-        )
+    tracker, camera, odometry = build_tracker(config, spec, stage, run, model)
+    k, r = int(stage), int(run)
     rng = np.random.default_rng(run_seed(config, spec.name, k, r))
     scene = config.scene
     trip = mental_tracking_trip(

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from mentaltrack.dynamics import PAN, TURRET, Abilities, RobotModel, RobotParams
-from mentaltrack.dynamics._validation import check_int, check_positive
+from mentaltrack.dynamics._validation import check_array, check_int, check_positive
 from mentaltrack.sensors import Camera, LabelledObservation, Odometry, associate, label_initial
 from mentaltrack.tasks.scene import Scene
 from mentaltrack.trackers.base import MentalTracker, TrackerStep
@@ -53,12 +53,16 @@ class TripResult:
     ok : numpy.ndarray of bool, shape (N,)
         Whether each step's command was computed normally.
     location_steps : numpy.ndarray of int, shape (n_locations,)
-        Step index at which each test location is reached.
+        Step index at which each test location is reached (each choice is
+        made; ``n_locations * loops`` of them for several loops).
     view : numpy.ndarray, shape (n_locations, m)
         True bearing of every cup in the real field of view at each location,
         rad (positive to the right): the paper's figures 6 and 7.
     chosen : numpy.ndarray of int, shape (n_locations,)
         Cup chosen at each location: ``argmin |view|``.
+    info : tuple of dict, length N
+        Each step's :attr:`TrackerStep.info <mentaltrack.trackers.TrackerStep.info>`
+        (e.g. the EKF's covariance).
     """
 
     states: np.ndarray
@@ -68,6 +72,7 @@ class TripResult:
     location_steps: np.ndarray
     view: np.ndarray
     chosen: np.ndarray
+    info: tuple = ()
 
 
 def tracker_dt(tracker: Any) -> float | None:
@@ -207,8 +212,11 @@ def mental_tracking_trip(
     camera: Camera | None = None,
     odometry: Odometry | None = None,
     steps_per_location: int = 15,
-    vision: bool = False,
+    vision: Any = False,
     range_gate: float | None = 0.25,
+    loops: int = 1,
+    locomotion: Any = None,
+    choice_steps: Any = None,
 ) -> TripResult:
     """Run one test trip round the cups with a mental tracker.
 
@@ -231,14 +239,25 @@ def mental_tracking_trip(
         Actuation noise model (default ``Odometry()``).
     steps_per_location : int
         Control steps between consecutive locations.
-    vision : bool
+    vision : bool or array_like of bool, shape (N,)
         Whether the camera stays on during the move (visual tracking); the
-        paper's test is without (``False``).
+        paper's test is without (``False``). Per step: the frame after step
+        ``n`` is seen when ``vision[n]`` (blind stretches between seen ones).
     range_gate : float or None
         With vision, the largest range error, m, at which a detection may
         continue a cup's track (:func:`mentaltrack.sensors.associate`): at a
         crossover two cups share a bearing but not a range, so without it
         identities can swap. ``None`` associates on bearings alone.
+    loops : int
+        Times round the circle (>= 1; the paper's trip is once), without
+        ``locomotion``.
+    locomotion : array_like, shape (N, 2), optional
+        Another path from location 0: the locomotion commands ``(v, omega)``
+        of each step, m/s and rad/s, within ``v_max`` and ``omega_max``
+        (default the circle, ``loops`` times).
+    choice_steps : array_like of int, optional
+        Steps (in ``[0, N]``) at which the view is read and a cup chosen
+        (default every ``steps_per_location`` steps: each location passed).
 
     Returns
     -------
@@ -281,12 +300,39 @@ def mental_tracking_trip(
         raise TypeError(f"camera must be a Camera or None, got {type(camera).__name__}")
     if odometry is not None and not isinstance(odometry, Odometry):
         raise TypeError(f"odometry must be an Odometry or None, got {type(odometry).__name__}")
-    if not isinstance(vision, (bool, np.bool_)):
-        raise TypeError(f"vision must be a bool, got {vision!r}")
     if range_gate is not None:
         check_positive("range_gate", range_gate)
     steps = check_int("steps_per_location", steps_per_location, minimum=1)
+    n_loops = check_int("loops", loops, minimum=1)
     model = scene.robot_model(params)
+    if locomotion is None:
+        locomotion = np.tile(scene.circle_locomotion(steps, model.dt, model.params), (n_loops, 1))
+    else:
+        if n_loops != 1:
+            raise ValueError(f"loops must be 1 with a locomotion of its own, got {n_loops}")
+        locomotion = check_array("locomotion", locomotion, last=(2,), ndim=2)
+        p = model.params
+        if len(locomotion) < 1 or (np.abs(locomotion[:, 0]) > p.v_max).any() or (
+                np.abs(locomotion[:, 1]) > p.omega_max).any():
+            raise ValueError(f"locomotion must be N >= 1 commands within |v| <= v_max = "
+                             f"{p.v_max:g} m/s and |omega| <= omega_max = {p.omega_max:g} rad/s")
+    n_steps = len(locomotion)
+    if isinstance(vision, (bool, np.bool_)):
+        see = np.full(n_steps, bool(vision))
+    else:
+        see = np.asarray(vision)
+        if see.dtype != np.bool_ or see.shape != (n_steps,):
+            raise TypeError(f"vision must be a bool or a bool array of shape ({n_steps},), got "
+                            f"{vision!r:.80}")
+    if choice_steps is None:
+        location_steps = np.arange(0, n_steps, steps)
+    else:
+        location_steps = np.asarray(choice_steps)
+        if location_steps.ndim != 1 or not np.issubdtype(location_steps.dtype, np.integer) or (
+                location_steps.size and (location_steps.min() < 0
+                                         or location_steps.max() > n_steps)):
+            raise ValueError(f"choice_steps must be integer steps in [0, {n_steps}], got "
+                             f"{choice_steps!r:.80}")
     camera = camera or Camera(model, scene.cup_radius)
     if not np.array_equal(camera.model.landmarks, model.landmarks):
         raise ValueError("camera must look at the scene's cups (camera.model.landmarks differ "
@@ -302,13 +348,12 @@ def mental_tracking_trip(
     self_produced = bool(abilities.self_locomotion)
     turret_free = bool(abilities.body_rotation)
     m = scene.n_cups
-    locomotion = scene.circle_locomotion(steps, model.dt, model.params)
 
     x = scene.start_state()
     obs = label_initial(camera.observe(x, rng), model.bearing(x))
     state = tracker.reset(obs, x[[TURRET, PAN]], scene.target)
 
-    states, beliefs, rates, ok = [x], [obs.bearing], [], []
+    states, beliefs, rates, ok, infos = [x], [obs.bearing], [], [], []
     observation: LabelledObservation | None = None
     for n, u_m in enumerate(locomotion):
         move = odometry.move(u_m, self_produced, rng)
@@ -320,18 +365,20 @@ def mental_tracking_trip(
                        f"{text}")
         joint_rates = np.asarray(out.joint_rates, dtype=float)
         x = model.f(x, np.concatenate([move.executed, joint_rates, [0.0]]))
-        if vision:
+        if see[n]:
             predicted = LabelledObservation(out.belief, obs.range, obs.elevation, obs.visible)
             obs = associate(camera.observe(x, rng), predicted, range_gate=range_gate)
             observation = obs
+        else:
+            observation = None
         state = out.state
         states.append(x)
         beliefs.append(out.belief)
         rates.append(out.gaze_rate)
         ok.append(out.ok)
+        infos.append(out.info)
 
     states_arr = np.stack(states)
-    location_steps = np.arange(scene.n_locations) * steps
     view = model.bearing(states_arr[location_steps])
     return TripResult(
         states=states_arr,
@@ -341,4 +388,5 @@ def mental_tracking_trip(
         location_steps=location_steps,
         view=view,
         chosen=np.argmin(np.abs(view), axis=-1),
+        info=tuple(infos),
     )

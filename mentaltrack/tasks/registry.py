@@ -11,6 +11,7 @@ configuration against them.
 
 from __future__ import annotations
 
+import collections
 import functools
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -383,6 +384,49 @@ def _learned_fit(cfg: ExperimentConfig, abilities: Abilities,
     return teacher, data
 
 
+#: The last few distal-teacher fits of this process, by what decides them (see
+#: :func:`_shared_fit`): a pure computation's results, kept so that the memory trackers
+#: of a sweep do not train the ``learned`` tracker's networks again in the same process.
+_FITS: collections.OrderedDict = collections.OrderedDict()
+_FITS_KEPT = 3
+
+
+def _shared_fit(cfg: ExperimentConfig, abilities: Abilities,
+                seeds: Sequence[np.random.SeedSequence], init: Sequence[Any] | None,
+                stream_steps: int = 0) -> tuple[Any, Any, Any]:
+    """:func:`_learned_fit` (and the trained robot's stream), computed once per process.
+
+    The fit is a pure function of the configuration's training fields, the
+    abilities, the seeds and the starting networks, so its result is looked
+    up by them (the starting networks by their weights' digest); the stream of
+    ``stream_steps`` more steps of the trained robot (online) is kept with it.
+    Returns ``(teacher, data, stream or None)``; callers only read them.
+    """
+    from mentaltrack.learners.io import archive_digest, pairs_to_arrays
+
+    digest = None if init is None else archive_digest({}, pairs_to_arrays(list(init))[0])
+    key = (cfg.training_key(), repr(abilities),
+           tuple((s.entropy, tuple(s.spawn_key)) for s in seeds), digest)
+    hit = _FITS.get(key)
+    if hit is None:
+        hit = {"fit": _learned_fit(cfg, abilities, seeds, init), "streams": {}}
+        _FITS[key] = hit
+        while len(_FITS) > _FITS_KEPT:
+            _FITS.popitem(last=False)
+    _FITS.move_to_end(key)
+    teacher, data = hit["fit"]
+    stream = None
+    if stream_steps and cfg.learning == "online":
+        if stream_steps not in hit["streams"]:
+            from mentaltrack.learners import OnlineLearning
+
+            loop = OnlineLearning(teacher, data, None if init is None else list(init))
+            hit["streams"][stream_steps] = loop.record(teacher.online_state_, stream_steps,
+                                                       learn=False)[1]
+        stream = hit["streams"][stream_steps]
+    return teacher, data, stream
+
+
 def _learned_train(ctx: TrainContext) -> list[Trained]:
     """Distal-teacher training of one stage for a batch of runs (NumPy, vectorised).
 
@@ -390,7 +434,7 @@ def _learned_train(ctx: TrainContext) -> list[Trained]:
     :class:`~mentaltrack.learners.World` of the batch's runs; scripted, on
     experience generated for them beforehand.
     """
-    teacher, _ = _learned_fit(ctx.config, ctx.abilities, ctx.seeds, ctx.init)
+    teacher, _, _ = _shared_fit(ctx.config, ctx.abilities, ctx.seeds, ctx.init)
     return [Trained(p, info) for p, info in zip(teacher.pairs_, _learned_infos(ctx, teacher),
                                                 strict=True)]
 
@@ -474,18 +518,16 @@ def _memory_base(ctx: TrainContext, name: str) -> tuple[Any, list[Trained], Any]
     The networks are trained on ``learned``'s own seeds from the base of the
     previous stage's model, so they are ``learned``'s, bit for bit.
     """
-    from mentaltrack.learners import OnlineLearning, Sequences
+    from mentaltrack.learners import Sequences
     from mentaltrack.tasks.config import run_seed
 
     cfg = ctx.config
     teacher_m, stream_steps = _memory_options(name, ctx.options)
     seeds = [run_seed(cfg, "learned", ctx.stage, r, purpose="train") for r in ctx.runs]
     init = None if ctx.init is None else [m.base for m in ctx.init]
-    teacher, data = _learned_fit(cfg, ctx.abilities, seeds, init)
+    teacher, data, stream = _shared_fit(cfg, ctx.abilities, seeds, init, stream_steps)
     infos = _learned_infos(ctx, teacher)
     if cfg.learning == "online":
-        loop = OnlineLearning(teacher, data, init)
-        _, stream = loop.record(teacher.online_state_, stream_steps, learn=False)
         sequences = Sequences.from_stream(stream)
     else:
         sequences = Sequences.from_experience(data)

@@ -146,6 +146,28 @@ class EKFState:
         """
         return base_frame.hx(self.mean, self.gaze_in_body)[: self.mean.shape[0] // 2]
 
+    def bearing_std(self) -> np.ndarray:
+        """Standard deviation of each cup's bearing under the state's covariance, rad.
+
+        Returns
+        -------
+        numpy.ndarray, shape (m,)
+            :math:`\\sqrt{J_j P_{jj} J_j^T}` with :math:`J_j = (q_{jy}, -q_{jx})
+            / \\|q_j\\|^2` the gradient of the bearing
+            :math:`\\gamma_b - \\operatorname{atan2}(q_{jy}, q_{jx})` in the cup's
+            position (the gaze is known), :math:`P_{jj}` the cup's 2 x 2 block:
+            the filter's linearised uncertainty of where the cup is in view
+            (``inf`` for a cup estimated at the camera).
+        """
+        q = self.positions
+        r2 = (q * q).sum(axis=-1)
+        m = q.shape[0]
+        blocks = self.covariance.reshape(m, 2, m, 2)[np.arange(m), :, np.arange(m), :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            jac = np.stack([q[:, 1], -q[:, 0]], axis=-1) / r2[:, None]
+            var = np.einsum("ji,jik,jk->j", jac, blocks, jac)
+        return np.where(r2 > 0.0, np.sqrt(np.maximum(var, 0.0)), np.inf)
+
 
 # --------------------------------------------------------------- the tracker
 @dataclass(frozen=True)
@@ -398,8 +420,9 @@ class EKFTracker:
             ``state`` the predicted :class:`EKFState`; ``belief`` the predicted
             bearings, shape (m,), rad; ``ok`` False when the update could not
             be made and was skipped (see Notes of :class:`EKFTracker`);
-            ``info`` holds ``"covariance"`` (shape (2 m, 2 m)) and
-            ``"n_visible"``.
+            ``info`` holds ``"covariance"`` (shape (2 m, 2 m)),
+            ``"bearing_std"`` (shape (m,), rad: :meth:`EKFState.bearing_std`
+            of the new state) and ``"n_visible"``.
 
         Raises
         ------
@@ -449,7 +472,8 @@ class EKFTracker:
             joint_rates=rates,
             belief=belief,
             ok=ok,
-            info={"covariance": new.covariance, "n_visible": len(seen)},
+            info={"covariance": new.covariance, "bearing_std": new.bearing_std(),
+                  "n_visible": len(seen)},
         )
 
     # ------------------------------------------------------------ the filter
