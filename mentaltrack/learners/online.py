@@ -876,9 +876,10 @@ class OnlineLearning:
             Whether the networks learn. ``False`` (``steps`` then required):
             the robot acts with its networks as they are -- the inverse
             model's command plus exploration drives the gaze, no babbling --
-            and nothing learns or counts towards a stop rule; the stream of a
+            and nothing learns or counts towards a stop rule: the stream of a
             trained robot's own behaviour (what the memory models of
-            :mod:`mentaltrack.learners.memory` learn from).
+            :mod:`mentaltrack.learners.rollout` and
+            :mod:`mentaltrack.learners.elman` learn from).
 
         Returns
         -------

@@ -392,11 +392,6 @@ class DistalTeacher:
         Online: ``"identity"`` (R,), the forward model's error had it
         predicted no change, and ``"noise_floor"``, the camera noise of two
         frames, both rad² (beside the 0.0005 of the stop rule).
-    online_state_ : OnlineState or None
-        Online: the loop's state at the end of training, from which the
-        trained robot can keep acting (``OnlineLearning(teacher, world,
-        init).record(teacher.online_state_, steps, learn=False)``); None
-        after a scripted fit.
 
     Notes
     -----
@@ -735,14 +730,14 @@ class DistalTeacher:
                                    * (3 * experience.n_cups + 4) * 8, "replay")
             state = loop.advance(loop.start())
             return self._fitted(loop.pairs(state), loop.result(state), t0,
-                                loop.reference_errors(state), state)
+                                loop.reference_errors(state))
         if not isinstance(experience, Experience):
             raise TypeError(f"experience must be a World (online) or an Experience (scripted), "
                             f"got {type(experience).__name__}")
         return self._fit_scripted(experience, init)
 
     def _fitted(self, pairs: tuple[LearnedPair, ...], result: TrainingResult, t0: float,
-                reference: dict | None, state: Any = None) -> DistalTeacher:
+                reference: dict | None) -> DistalTeacher:
         wf = np.stack([p.forward_weights for p in pairs])
         wi = np.stack([p.inverse_weights for p in pairs])
         if not (np.isfinite(wf).all() and np.isfinite(wi).all()):
@@ -754,7 +749,6 @@ class DistalTeacher:
         self.result_ = result
         self.n_runs_ = len(pairs)
         self.reference_errors_ = reference
-        self.online_state_ = state
         self.fit_time_ = time.perf_counter() - t0
         return self
 

@@ -196,9 +196,10 @@ def tracker_specs() -> dict[str, TrackerSpec]:
     -----
     The memory trackers train, per stage, the ``learned`` tracker's networks
     exactly (the same seeds: the one-step networks of ``learned``), let the
-    trained robot act on for ``stream_steps`` more steps while it records
-    its stream (online; the scripted loop's recorded experience otherwise),
-    and train their memory on it with their own streams.
+    trained robot act, without learning, for ``stream_steps`` steps in a
+    world of its own while it records its stream (online; the scripted loop's
+    recorded experience otherwise), and train their memory on it with their
+    own streams.
     ``tracker_options[name]`` may hold ``"teacher"`` (hyperparameters of the
     :class:`~mentaltrack.learners.RolloutTeacher` or
     :class:`~mentaltrack.learners.ElmanTeacher`) and ``"stream_steps"``
@@ -399,7 +400,8 @@ def _shared_fit(cfg: ExperimentConfig, abilities: Abilities,
     The fit is a pure function of the configuration's training fields, the
     abilities, the seeds and the starting networks, so its result is looked
     up by them (the starting networks by their weights' digest); the stream of
-    ``stream_steps`` more steps of the trained robot (online) is kept with it.
+    ``stream_steps`` steps of the trained robots (online, :func:`_acting_stream`)
+    is kept with it.
     Returns ``(teacher, data, stream or None)``; callers only read them.
     """
     from mentaltrack.learners.io import archive_digest, pairs_to_arrays
@@ -418,13 +420,31 @@ def _shared_fit(cfg: ExperimentConfig, abilities: Abilities,
     stream = None
     if stream_steps and cfg.learning == "online":
         if stream_steps not in hit["streams"]:
-            from mentaltrack.learners import OnlineLearning
-
-            loop = OnlineLearning(teacher, data, None if init is None else list(init))
-            hit["streams"][stream_steps] = loop.record(teacher.online_state_, stream_steps,
-                                                       learn=False)[1]
+            hit["streams"][stream_steps] = _acting_stream(teacher, data, stream_steps)
         stream = hit["streams"][stream_steps]
     return teacher, data, stream
+
+
+#: The stream of the trained robot's own world (derived_seed purpose of each run's seed).
+_ACTING_STREAM = 40
+
+
+def _acting_stream(teacher: Any, world: Any, steps: int) -> Any:
+    """The trained robots acting, without learning, for ``steps`` steps in worlds of their own.
+
+    Each run's world is drawn from its own seed (a stream of its own), so a
+    run's stream does not depend on when the other runs of its batch stopped
+    learning; the networks are the trained ones exactly (``warm_start=1``).
+    """
+    import dataclasses
+
+    from mentaltrack.learners import DistalTeacher, OnlineLearning, derived_seed
+
+    acting = DistalTeacher(**{**teacher.get_params(), "warm_start": 1.0})
+    own = dataclasses.replace(world, seeds=tuple(derived_seed(s, _ACTING_STREAM)
+                                                 for s in world.seeds))
+    loop = OnlineLearning(acting, own, teacher.pairs_)
+    return loop.record(loop.start(), steps, learn=False)[1]
 
 
 def _learned_train(ctx: TrainContext) -> list[Trained]:
@@ -547,7 +567,7 @@ def _rollout_train(ctx: TrainContext) -> list[Trained]:
         info = dict(t.info, memory={
             "kind": "rollout", "horizon": res.horizon, "steps": res.steps,
             "stream_rows": sequences.n_rows, "initial_loss": float(res.initial_loss[i]),
-            "final_loss": float(res.final_loss[i]), "seconds": res.wall_time,
+            "final_loss": float(res.final_loss[i]),
             "teacher": json_ready(teacher.get_params(), "teacher")})
         out.append(Trained(RolloutModel(t.model, teacher.pairs_[i]), info))
     return out
@@ -569,7 +589,7 @@ def _elman_train(ctx: TrainContext, name: str = "elman") -> list[Trained]:
         info = dict(t.info, memory={
             "kind": "elman", "schedule": res.schedule, "steps": res.steps,
             "stream_rows": sequences.n_rows, "longest_window": int(res.lengths.max()),
-            "final_loss": float(res.final_loss[i]), "seconds": res.wall_time,
+            "final_loss": float(res.final_loss[i]),
             "teacher": json_ready(teacher.get_params(), "teacher")})
         out.append(Trained(ElmanModel(t.model, teacher.networks_[i]), info))
     return out
