@@ -33,7 +33,8 @@ def test_help_imports_nothing_heavy():
     code = (
         "import sys\n"
         "from mentaltrack.cli import main\n"
-        "for argv in (['--help'], ['reproduce', '--help'], ['variants', '--help']):\n"
+        "for argv in (['--help'], ['reproduce', '--help'], ['variants', '--help'],\n"
+        "             ['occlusion', '--help']):\n"
         "    assert main(argv) == 0\n"
         f"heavy = [m for m in {HEAVY!r} if m in sys.modules]\n"
         "print('HEAVY', heavy)\n"
