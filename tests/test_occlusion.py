@@ -167,6 +167,10 @@ def test_the_null_tracker_is_the_egocentric_rule_at_every_loop():
     assert [r.mean for r in s.correct] == [scene.egocentric_rate] * 3
     e = res.summaries["ekf"]
     assert e.belief_error_median[0] < e.belief_error_median[-1] < 5.0
+    # with vision during the move the null tracker still holds its head: still egocentric;
+    # the EKF tracks what it sees
+    assert s.seen_correct.mean == scene.egocentric_rate and e.seen_correct.mean >= 0.9
+    assert s.memory is None
     assert len(res.ekf_band) == 3 and res.ekf_band[0] < res.ekf_band[-1]
 
 
@@ -202,13 +206,14 @@ def test_outputs_follow_the_documented_format(tmp_path):
         t = data["trackers"][name]
         assert set(t["correct"]) == {"mean", "lo", "hi"} and len(t["correct"]["mean"]) == 2
         assert set(t["belief_error_deg"]) == {"median", "p90"} and t["runs"] == 2
+        assert set(t["with_vision"]) == {"correct", "correct_unoccluded"}
         for lo, m, hi in zip(t["correct"]["lo"], t["correct"]["mean"], t["correct"]["hi"],
                              strict=True):
             assert 0 <= lo <= m <= hi <= 1
     assert data["seconds"] >= res.seconds
     rows = (tmp_path / "o" / "occlusion.csv").read_text().splitlines()
-    assert rows[0].startswith("tracker,run,loop,location,step")
-    assert len(rows) == 1 + 2 * 2 * 2 * res.config.scene.n_locations
+    assert rows[0].startswith("tracker,run,vision,loop,location,step")
+    assert len(rows) == 1 + 2 * 2 * (2 + 1) * res.config.scene.n_locations
     assert (tmp_path / "o" / "occlusion.png").stat().st_size > 10_000
     assert (tmp_path / "o" / "occlusion.manifest.json").is_file()
 
@@ -223,12 +228,13 @@ def test_bad_loops_are_refused_before_any_work(tmp_path, loops, error):
 
 
 def test_records_are_checked_against_their_trip():
-    rec = OcclusionRecord("ekf", 0, 1, np.zeros(20, np.int64), np.zeros(201), np.ones(200), 0)
+    rec = OcclusionRecord("ekf", 0, 1, np.zeros(20, np.int64), np.zeros(201), np.ones(200), 0,
+                          np.zeros(20, np.int64))
     d = rec.to_dict()
     assert OcclusionRecord.from_dict(d, n_choices=20, n_steps=200, n_cups=3).to_dict() == d
     for field, value in [("chosen", [0] * 19), ("chosen", [3] * 20),
                          ("target_error", [0.0] * 200), ("band", [-1.0] * 200),
-                         ("run", -1), ("training", 3)]:
+                         ("run", -1), ("training", 3), ("seen_chosen", [0] * 19)]:
         with pytest.raises(ValueError, match="record"):
             OcclusionRecord.from_dict({**d, field: value}, n_choices=20, n_steps=200, n_cups=3)
     assert BAND_Z == pytest.approx(1.96, abs=1e-3)

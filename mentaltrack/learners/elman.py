@@ -52,7 +52,7 @@ from mentaltrack.learners import _fused
 from mentaltrack.learners.experience import as_seed_sequences, derived_seed
 from mentaltrack.learners.models import LearnedPair
 from mentaltrack.learners.networks import ACTIVATIONS, Scaling, _activate
-from mentaltrack.learners.rollout import _clipped
+from mentaltrack.learners.rollout import _clipped, check_schedule, learning_rate
 from mentaltrack.learners.sequences import Sequences
 
 __all__ = ["ELMAN_SCHEDULES", "ElmanSpec", "ElmanNetwork", "ElmanModel", "ElmanResult",
@@ -467,6 +467,9 @@ class ElmanTeacher:
         Windows per optimiser step and run (>= 1).
     lr : float
         Adam's learning rate (> 0).
+    lr_schedule : {"cosine", "constant"}
+        The learning rate over the steps (see
+        :func:`~mentaltrack.learners.rollout.learning_rate`).
     max_grad_norm : float or None
         Each run's gradient is scaled down to this norm when longer; None:
         no clipping.
@@ -500,14 +503,15 @@ class ElmanTeacher:
     """
 
     _PARAMS = ("hidden", "activation", "shortcut", "schedule", "start_length", "max_length",
-               "vision_steps", "steps", "equal_frames", "batch_size", "lr", "max_grad_norm",
+               "vision_steps", "steps", "equal_frames", "batch_size", "lr", "lr_schedule",
+               "max_grad_norm",
                "record_every", "progress")
 
     def __init__(self, hidden: int = 20, activation: str = "tanh", shortcut: bool = True,
                  schedule: str = "starting_small", start_length: int = 8,
                  max_length: int = 256, vision_steps: tuple[int, int] = (1, 8),
                  steps: int = 300, equal_frames: bool = False, batch_size: int = 16,
-                 lr: float = 3e-3,
+                 lr: float = 3e-3, lr_schedule: str = "cosine",
                  max_grad_norm: float | None = 1.0, record_every: int = 25,
                  progress: bool = False) -> None:
         self.hidden = hidden
@@ -521,6 +525,7 @@ class ElmanTeacher:
         self.equal_frames = equal_frames
         self.batch_size = batch_size
         self.lr = lr
+        self.lr_schedule = lr_schedule
         self.max_grad_norm = max_grad_norm
         self.record_every = record_every
         self.progress = progress
@@ -588,6 +593,7 @@ class ElmanTeacher:
             "steps": check_int("steps", self.steps, minimum=1),
             "batch_size": check_int("batch_size", self.batch_size, minimum=1),
             "lr": check_positive("lr", self.lr),
+            "lr_schedule": check_schedule(self.lr_schedule),
             "max_grad_norm": (None if self.max_grad_norm is None
                               else check_positive("max_grad_norm", self.max_grad_norm)),
             "record_every": check_int("record_every", self.record_every, minimum=1),
@@ -680,7 +686,8 @@ class ElmanTeacher:
                 w = torch.from_numpy(theta).requires_grad_()
                 loss = _window_loss(spec, scaling, w, windows, see)
                 (loss / float(np.mean(scaling.output_scale)) ** 2).sum().backward()
-                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step, h["lr"])
+                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step,
+                           learning_rate(h["lr"], h["lr_schedule"], step, len(lengths)))
                 curve[:, step // h["record_every"]] += loss.detach().numpy()
                 counts[step // h["record_every"]] += 1
                 if bar is not None:

@@ -230,6 +230,48 @@ def rollout_loss(pairs: Sequence[LearnedPair], weights: Any, windows: dict) -> A
     return per_frame.mean(dim=(1, 2))
 
 
+#: Values of ``lr_schedule`` of the memory trainers.
+LR_SCHEDULES: tuple[str, ...] = ("cosine", "constant")
+
+
+def check_schedule(value: Any) -> str:
+    """``value`` if it is one of :data:`LR_SCHEDULES`, else a ``ValueError`` naming it.
+
+    Parameters
+    ----------
+    value : object
+        The ``lr_schedule`` given.
+
+    Returns
+    -------
+    str
+    """
+    if value not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {value!r}")
+    return value
+
+
+def learning_rate(base: float, schedule: str, step: int, steps: int) -> float:
+    """The learning rate of optimiser step ``step`` (from 0) of ``steps``.
+
+    Parameters
+    ----------
+    base : float
+        The initial learning rate.
+    schedule : {"cosine", "constant"}
+        ``"cosine"``: :math:`\\eta_0 (1 + \\cos(\\pi s / S)) / 2`.
+    step, steps : int
+        The step and the number of steps.
+
+    Returns
+    -------
+    float
+    """
+    if schedule == "constant":
+        return float(base)
+    return float(base) * 0.5 * (1.0 + np.cos(np.pi * step / steps))
+
+
 def _clipped(grad: np.ndarray, max_norm: float | None) -> np.ndarray:
     """Each run's gradient (a row) scaled down to ``max_norm`` when longer (a new array)."""
     grad = np.array(grad, dtype=np.float64)
@@ -248,16 +290,21 @@ class RolloutTeacher:
     horizon : int
         Steps ``K`` of each rollout (>= 1; 1 is the one-step error again).
         The default, half a test trip, was chosen on held-out stretches of
-        the training experience, never on the test trip: with the library's
-        scripted networks (10 runs, 300 steps), the error of 285-step
-        rollouts was 1.43 deg rms before and about 1.3 after K = 150, while
-        K = 10 made it worse (2.6) and K = 50 left it (1.47).
+        the training experience (the last fifth of each run's episodes),
+        never on the test trip: with the library's scripted networks (10
+        runs), the error of 285-step rollouts there was 1.43 deg rms before
+        training and 1.16 after the defaults; with a constant learning rate
+        (400 steps) K = 10 made it worse (2.61), K = 50 left it (1.47) and
+        K = 150 gave 1.22.
     steps : int
         Optimiser steps (>= 1).
     batch_size : int
         Windows per optimiser step and run (>= 1).
     lr : float
         Adam's learning rate (> 0).
+    lr_schedule : {"cosine", "constant"}
+        The learning rate over the steps: annealed to 0 on a half cosine
+        (default: the noisy gradients of single windows settle), or constant.
     betas : tuple of float
         Adam's moment decay rates, each in [0, 1).
     max_grad_norm : float or None
@@ -291,17 +338,19 @@ class RolloutTeacher:
     weights are the same, bit for bit, alone or in any batch of runs.
     """
 
-    _PARAMS = ("horizon", "steps", "batch_size", "lr", "betas", "max_grad_norm",
-               "record_every", "progress")
+    _PARAMS = ("horizon", "steps", "batch_size", "lr", "lr_schedule", "betas",
+               "max_grad_norm", "record_every", "progress")
 
     def __init__(self, horizon: int = 150, steps: int = 300, batch_size: int = 16,
-                 lr: float = 1e-3, betas: tuple[float, float] = (0.9, 0.999),
+                 lr: float = 1e-3, lr_schedule: str = "cosine",
+                 betas: tuple[float, float] = (0.9, 0.999),
                  max_grad_norm: float | None = 1.0, record_every: int = 50,
                  progress: bool = False) -> None:
         self.horizon = horizon
         self.steps = steps
         self.batch_size = batch_size
         self.lr = lr
+        self.lr_schedule = lr_schedule
         self.betas = betas
         self.max_grad_norm = max_grad_norm
         self.record_every = record_every
@@ -351,6 +400,7 @@ class RolloutTeacher:
             "steps": check_int("steps", self.steps, minimum=1),
             "batch_size": check_int("batch_size", self.batch_size, minimum=1),
             "lr": check_positive("lr", self.lr),
+            "lr_schedule": check_schedule(self.lr_schedule),
             "record_every": check_int("record_every", self.record_every, minimum=1),
         }
         try:
@@ -434,7 +484,8 @@ class RolloutTeacher:
                 w = torch.from_numpy(theta).requires_grad_()
                 loss = rollout_loss(pairs, w, windows)
                 (loss / unit2).sum().backward()
-                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step, h["lr"])
+                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step,
+                           learning_rate(h["lr"], h["lr_schedule"], step, h["steps"]))
                 rad2 = loss.detach().numpy()
                 if first is None:
                     first = rad2.copy()

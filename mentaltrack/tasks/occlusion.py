@@ -417,6 +417,11 @@ class OcclusionRecord:
         rad, or None.
     failed_steps : int
         Steps with a fallback command.
+    seen_chosen : numpy.ndarray of int, shape (n_locations,)
+        The cups chosen on one loop *with* vision during the move (visual
+        tracking, the same noise stream): what the tracker's gaze control
+        achieves when its belief is corrected by the camera at every step --
+        the most a memory could give it.
     training : dict or None
         Training facts of a learning tracker's model (as in a run record).
     """
@@ -428,6 +433,7 @@ class OcclusionRecord:
     target_error: np.ndarray
     band: np.ndarray | None
     failed_steps: int
+    seen_chosen: np.ndarray
     training: dict | None = None
 
     def to_dict(self) -> dict:
@@ -440,7 +446,8 @@ class OcclusionRecord:
         return {"tracker": self.tracker, "run": self.run, "loops": self.loops,
                 "chosen": self.chosen.tolist(), "target_error": self.target_error.tolist(),
                 "band": None if self.band is None else self.band.tolist(),
-                "failed_steps": self.failed_steps, "training": self.training}
+                "failed_steps": self.failed_steps, "seen_chosen": self.seen_chosen.tolist(),
+                "training": self.training}
 
     @classmethod
     def from_dict(cls, data: Any, *, n_choices: int, n_steps: int, n_cups: int
@@ -468,7 +475,7 @@ class OcclusionRecord:
             When a field is missing, of the wrong type or shape, or out of range.
         """
         want = {"tracker", "run", "loops", "chosen", "target_error", "band", "failed_steps",
-                "training"}
+                "seen_chosen", "training"}
         if not isinstance(data, dict) or set(data) != want:
             raise ValueError(f"record must have the fields {sorted(want)}")
         for k in ("run", "loops", "failed_steps"):
@@ -480,6 +487,11 @@ class OcclusionRecord:
         if chosen.shape != (n_choices,) or chosen.dtype.kind not in "iu" or (
                 chosen.size and (chosen.min() < 0 or chosen.max() >= n_cups)):
             raise ValueError(f"record's chosen must be {n_choices} cup indices")
+        seen = np.asarray(data["seen_chosen"])
+        n_loc = n_choices // max(1, data["loops"])
+        if seen.shape != (n_loc,) or seen.dtype.kind not in "iu" or (
+                seen.size and (seen.min() < 0 or seen.max() >= n_cups)):
+            raise ValueError(f"record's seen_chosen must be {n_loc} cup indices")
         err = np.asarray(data["target_error"])
         if err.shape != (n_steps + 1,) or err.dtype.kind not in "if" or not np.isfinite(
                 err).all():
@@ -493,7 +505,8 @@ class OcclusionRecord:
         if data["training"] is not None and not isinstance(data["training"], dict):
             raise ValueError("record's training must be an object or null")
         return cls(data["tracker"], data["run"], data["loops"], chosen.astype(np.int64),
-                   err.astype(float), band, data["failed_steps"], data["training"])
+                   err.astype(float), band, data["failed_steps"], seen.astype(np.int64),
+                   data["training"])
 
 
 @dataclass(frozen=True)
@@ -513,6 +526,13 @@ class OcclusionSummary:
     belief_error_median, belief_error_p90 : tuple of float
         Median and 90th percentile of the absolute belief error of the
         target's bearing at the locations of loop ``k`` over the runs, deg.
+    seen_correct, seen_correct_unoccluded : Rate
+        The same rates on one loop with vision during the move.
+    memory : dict or None
+        For a tracker with a trained memory, the median over runs of its
+        stage-3 training's loss: ``{"kind", "initial_rms_deg",
+        "final_rms_deg"}`` (root mean square bearing error of the windows
+        trained on, deg; ``initial`` before rollout training, None for Elman).
     n_runs : int
         Runs.
     """
@@ -522,6 +542,9 @@ class OcclusionSummary:
     correct_unoccluded: tuple[Rate, ...]
     belief_error_median: tuple[float, ...]
     belief_error_p90: tuple[float, ...]
+    seen_correct: Rate
+    seen_correct_unoccluded: Rate
+    memory: dict | None
     n_runs: int
 
     def to_dict(self) -> dict:
@@ -532,16 +555,23 @@ class OcclusionSummary:
         dict
             ``correct`` and ``correct_unoccluded`` (``{"mean", "lo", "hi"}``,
             lists over the loop counts), ``belief_error_deg`` (``{"median",
-            "p90"}``) and ``runs``.
+            "p90"}``), ``with_vision`` (``{"correct", "correct_unoccluded"}``,
+            each ``{"mean", "lo", "hi"}``), ``memory`` and ``runs``.
         """
         def rates(rs: tuple[Rate, ...]) -> dict:
             return {"mean": [r.mean for r in rs], "lo": [r.low for r in rs],
                     "hi": [r.high for r in rs]}
 
+        def rate(r: Rate) -> dict:
+            return {"mean": r.mean, "lo": r.low, "hi": r.high}
+
         return {"correct": rates(self.correct),
                 "correct_unoccluded": rates(self.correct_unoccluded),
                 "belief_error_deg": {"median": list(self.belief_error_median),
                                      "p90": list(self.belief_error_p90)},
+                "with_vision": {"correct": rate(self.seen_correct),
+                                "correct_unoccluded": rate(self.seen_correct_unoccluded)},
+                "memory": self.memory,
                 "runs": self.n_runs}
 
 
@@ -630,9 +660,11 @@ class OcclusionResult:
         Returns
         -------
         str
-            Columns ``tracker, run, loop, location, step, blind_seconds,
-            chosen, correct, occluded, target_error_deg, ekf_band_deg`` (the
-            same run's EKF band at that step, empty without one).
+            Columns ``tracker, run, vision, loop, location, step,
+            blind_seconds, chosen, correct, occluded, target_error_deg,
+            ekf_band_deg`` (the same run's EKF band at that step, empty
+            without one): the blind trip's rows (``vision`` 0), then the loop
+            with vision (``vision`` 1; no belief error or band).
         """
         cfg = self.config
         scene, n_loc, spl = cfg.scene, cfg.scene.n_locations, cfg.steps_per_location
@@ -640,8 +672,8 @@ class OcclusionResult:
         bands = {rec.run: rec.band for rec in self.records if rec.tracker == "ekf"}
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
-        w.writerow(["tracker", "run", "loop", "location", "step", "blind_seconds", "chosen",
-                    "correct", "occluded", "target_error_deg", "ekf_band_deg"])
+        w.writerow(["tracker", "run", "vision", "loop", "location", "step", "blind_seconds",
+                    "chosen", "correct", "occluded", "target_error_deg", "ekf_band_deg"])
         for rec in self.records:
             if rec.tracker not in self.summaries:
                 continue
@@ -649,10 +681,13 @@ class OcclusionResult:
             for i, c in enumerate(rec.chosen.tolist()):
                 step = i * spl
                 b = "" if band is None else f"{math.degrees(band[max(step, 1) - 1]):.4f}"
-                w.writerow([rec.tracker, rec.run, i // n_loc + 1, i % n_loc, step,
+                w.writerow([rec.tracker, rec.run, 0, i // n_loc + 1, i % n_loc, step,
                             f"{step * cfg.robot.dt:.1f}", scene.labels[c],
                             int(c == scene.target), int(occ[i % n_loc]),
                             f"{math.degrees(rec.target_error[step]):.4f}", b])
+            for i, c in enumerate(rec.seen_chosen.tolist()):
+                w.writerow([rec.tracker, rec.run, 1, 1, i, i * spl, "", scene.labels[c],
+                            int(c == scene.target), int(occ[i]), "", ""])
         return buf.getvalue()
 
 
@@ -691,12 +726,16 @@ def _occlusion_trip(config: ExperimentConfig, spec: TrackerSpec, run: int, model
     from mentaltrack.tasks.experiment import build_tracker
 
     tracker, camera, odometry = build_tracker(config, spec, _STAGE, run, model)
-    rng = np.random.default_rng(run_seed(config, spec.name, _STAGE, run))
-    trip = blind_loops(tracker, config.scene, rng, loops=loops, params=config.robot,
-                       camera=camera, odometry=odometry,
+    seed = run_seed(config, spec.name, _STAGE, run)
+    trip = blind_loops(tracker, config.scene, np.random.default_rng(seed), loops=loops,
+                       params=config.robot, camera=camera, odometry=odometry,
                        steps_per_location=config.steps_per_location)
+    seen = mental_tracking_trip(tracker, config.scene, np.random.default_rng(seed),
+                                params=config.robot, camera=camera, odometry=odometry,
+                                steps_per_location=config.steps_per_location, vision=True)
     return OcclusionRecord(spec.name, run, loops, trip.chosen.astype(np.int64),
-                           trip.target_error, trip.band, trip.failed_steps, training)
+                           trip.target_error, trip.band, trip.failed_steps,
+                           seen.chosen.astype(np.int64), training)
 
 
 def _train_and_trip(config: ExperimentConfig, spec: TrackerSpec, runs: tuple[int, ...],
@@ -737,8 +776,11 @@ def _summaries(config: ExperimentConfig, loops: tuple[int, ...], done: Mapping,
             e = np.degrees(err[:, cols])
             med.append(float(np.median(e)))
             p90.append(float(np.percentile(e, 90)))
+        seen = np.stack([rec.seen_chosen == scene.target for rec in recs])
         out[name] = OcclusionSummary(loops, tuple(correct), tuple(unocc), tuple(med),
-                                     tuple(p90), config.runs)
+                                     tuple(p90), rate_interval(seen),
+                                     rate_interval(seen[:, keep]), _memory_facts(recs),
+                                     config.runs)
     band = []
     ekf = [done[("ekf", r)] for r in range(config.runs)]
     steps = np.arange(max(loops) * n_loc) * spl
@@ -746,6 +788,22 @@ def _summaries(config: ExperimentConfig, loops: tuple[int, ...], done: Mapping,
     for k in loops:
         band.append(float(np.median(b[:, (k - 1) * n_loc : k * n_loc])))
     return out, tuple(band)
+
+
+def _memory_facts(recs: Sequence[OcclusionRecord]) -> dict | None:
+    """Median over runs of the stage-3 memory training's losses, as rms deg, or None."""
+    facts = [((r.training or {}).get("stage") or {}).get("memory") for r in recs]
+    if not facts or any(not isinstance(f, dict) for f in facts):
+        return None
+
+    def rms(key: str) -> float | None:
+        vals = [f.get(key) for f in facts]
+        if any(v is None for v in vals):
+            return None
+        return float(np.median(np.degrees(np.sqrt(np.asarray(vals, dtype=float)))))
+
+    return {"kind": facts[0].get("kind"), "initial_rms_deg": rms("initial_loss"),
+            "final_rms_deg": rms("final_loss")}
 
 
 def _check(config: Any, loops: Any, out: Any, specs: Any, n_jobs: Any, backend: Any,
