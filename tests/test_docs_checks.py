@@ -44,6 +44,7 @@ EXPECTED_NOTEBOOKS = (
     "03_three_cups",
     "04_trackers_compared",
     "05_beyond_the_paper",
+    "07_long_occlusion",
 )
 ROLE = re.compile(r"\{(func|class|meth|attr|data|mod)\}`([^`]+)`")
 CODE_CELL = re.compile(r"^```\{code-cell\}[^\n]*\n(.*?)^```", re.S | re.M)

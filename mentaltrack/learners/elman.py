@@ -52,7 +52,12 @@ from mentaltrack.learners import _fused
 from mentaltrack.learners.experience import as_seed_sequences, derived_seed
 from mentaltrack.learners.models import LearnedPair
 from mentaltrack.learners.networks import ACTIVATIONS, Scaling, _activate
-from mentaltrack.learners.rollout import _clipped, check_schedule, learning_rate
+from mentaltrack.learners.rollout import (
+    _clipped,
+    _Hyperparameters,
+    check_schedule,
+    learning_rate,
+)
 from mentaltrack.learners.sequences import Sequences
 
 __all__ = ["ELMAN_SCHEDULES", "ElmanSpec", "ElmanNetwork", "ElmanModel", "ElmanResult",
@@ -430,7 +435,7 @@ def length_schedule(steps: int, start: int, end: int, schedule: str = "starting_
     return np.asarray(levels, dtype=np.int64)[phase]
 
 
-class ElmanTeacher:
+class ElmanTeacher(_Hyperparameters):
     """Train Elman forward models by back-propagation through time, starting small or not.
 
     Parameters
@@ -529,44 +534,6 @@ class ElmanTeacher:
         self.max_grad_norm = max_grad_norm
         self.record_every = record_every
         self.progress = progress
-
-    def get_params(self, deep: bool = True) -> dict:
-        """The hyperparameters (scikit-learn's ``get_params``).
-
-        Parameters
-        ----------
-        deep : bool
-            Ignored (no nested estimators).
-
-        Returns
-        -------
-        dict
-        """
-        return {k: getattr(self, k) for k in self._PARAMS}
-
-    def set_params(self, **params: Any) -> ElmanTeacher:
-        """Set hyperparameters (checked by :meth:`fit`).
-
-        Parameters
-        ----------
-        **params
-            New values.
-
-        Returns
-        -------
-        ElmanTeacher
-            ``self``.
-        """
-        unknown = sorted(set(params) - set(self._PARAMS))
-        if unknown:
-            raise ValueError(f"ElmanTeacher has no hyperparameter(s) {unknown}; valid: "
-                             f"{list(self._PARAMS)}")
-        for k, v in params.items():
-            setattr(self, k, v)
-        return self
-
-    def __repr__(self) -> str:
-        return f"ElmanTeacher({', '.join(f'{k}={getattr(self, k)!r}' for k in self._PARAMS)})"
 
     def _check(self, n_cups: int) -> dict:
         spec = ElmanSpec(n_cups, self.hidden, self.activation, self.shortcut)

@@ -282,7 +282,52 @@ def _clipped(grad: np.ndarray, max_norm: float | None) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ the teacher
-class RolloutTeacher:
+class _Hyperparameters:
+    """scikit-learn's ``get_params``/``set_params`` over the names in ``_PARAMS``."""
+
+    _PARAMS: tuple[str, ...] = ()
+
+    def get_params(self, deep: bool = True) -> dict:
+        """The hyperparameters (scikit-learn's ``get_params``).
+
+        Parameters
+        ----------
+        deep : bool
+            Ignored (no nested estimators).
+
+        Returns
+        -------
+        dict
+        """
+        return {k: getattr(self, k) for k in self._PARAMS}
+
+    def set_params(self, **params: Any) -> Any:
+        """Set hyperparameters (checked by ``fit``).
+
+        Parameters
+        ----------
+        **params
+            New values.
+
+        Returns
+        -------
+        object
+            ``self``.
+        """
+        unknown = sorted(set(params) - set(self._PARAMS))
+        if unknown:
+            raise ValueError(f"{type(self).__name__} has no hyperparameter(s) {unknown}; "
+                             f"valid: {list(self._PARAMS)}")
+        for k, v in params.items():
+            setattr(self, k, v)
+        return self
+
+    def __repr__(self) -> str:
+        params = ", ".join(f"{k}={getattr(self, k)!r}" for k in self._PARAMS)
+        return f"{type(self).__name__}({params})"
+
+
+class RolloutTeacher(_Hyperparameters):
     """Train forward models on K-step rollouts of themselves (BPTT, PyTorch autograd).
 
     Parameters
@@ -355,44 +400,6 @@ class RolloutTeacher:
         self.max_grad_norm = max_grad_norm
         self.record_every = record_every
         self.progress = progress
-
-    def get_params(self, deep: bool = True) -> dict:
-        """The hyperparameters (scikit-learn's ``get_params``).
-
-        Parameters
-        ----------
-        deep : bool
-            Ignored (no nested estimators).
-
-        Returns
-        -------
-        dict
-        """
-        return {k: getattr(self, k) for k in self._PARAMS}
-
-    def set_params(self, **params: Any) -> RolloutTeacher:
-        """Set hyperparameters (checked by :meth:`fit`).
-
-        Parameters
-        ----------
-        **params
-            New values.
-
-        Returns
-        -------
-        RolloutTeacher
-            ``self``.
-        """
-        unknown = sorted(set(params) - set(self._PARAMS))
-        if unknown:
-            raise ValueError(f"RolloutTeacher has no hyperparameter(s) {unknown}; valid: "
-                             f"{list(self._PARAMS)}")
-        for k, v in params.items():
-            setattr(self, k, v)
-        return self
-
-    def __repr__(self) -> str:
-        return f"RolloutTeacher({', '.join(f'{k}={getattr(self, k)!r}' for k in self._PARAMS)})"
 
     def _check(self) -> dict:
         h = {

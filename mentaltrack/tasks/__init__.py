@@ -11,6 +11,9 @@
 - :func:`run_experiment` -- the resumable sweep over trackers, stages and runs (``experiment``);
 - :func:`reproduce` -- the paper's experiment and its outputs (``reproduction``);
 - :func:`run_variants` -- the beyond-the-paper variants (``variants``);
+- :func:`blind_loops`, :func:`random_path`, :func:`random_path_trip`,
+  :func:`run_occlusion` -- long occlusions: blind trips of several loops and
+  random paths, against the EKF's information bound (``occlusion``);
 - :class:`ThreeCupsEnv` -- the trip as a gymnasium environment, registered as
   ``mentaltrack/ThreeCups-v0``, and :class:`TrackerPolicy` -- any tracker as its
   policy (``environment``; needs gymnasium, the ``rl`` extra, and is imported
@@ -22,6 +25,14 @@ from typing import TYPE_CHECKING, Any
 
 from mentaltrack.tasks.config import ExperimentConfig
 from mentaltrack.tasks.experiment import run_experiment
+from mentaltrack.tasks.occlusion import (
+    BlindTrip,
+    RandomPath,
+    blind_loops,
+    random_path,
+    random_path_trip,
+    run_occlusion,
+)
 from mentaltrack.tasks.protocol import TripResult, mental_tracking_trip
 from mentaltrack.tasks.registry import TrackerSpec
 from mentaltrack.tasks.reproduction import reproduce
@@ -54,6 +65,12 @@ __all__ = [
     "Variant",
     "run_variants",
     "variant_grid",
+    "BlindTrip",
+    "RandomPath",
+    "blind_loops",
+    "random_path",
+    "random_path_trip",
+    "run_occlusion",
     "ThreeCupsEnv",
     "TrackerPolicy",
     "Episode",

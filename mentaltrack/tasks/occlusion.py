@@ -69,6 +69,7 @@ __all__ = [
     "OcclusionRecord",
     "OcclusionSummary",
     "OcclusionResult",
+    "occlusion_key",
     "run_occlusion",
     "write_occlusion",
     "figure_occlusion",
@@ -995,7 +996,7 @@ def figure_occlusion(result: OcclusionResult, *, fig: Any = None) -> Any:
     from mentaltrack.tasks.figures import CUP_MARKERS, TRACKER_COLOURS, _target_figure
 
     cfg = result.config
-    root, fig = _target_figure(fig, 10.5, 4.2)
+    root, fig = _target_figure(fig, 10.5, 4.8)
     ax_c, ax_e = fig.subplots(1, 2)
     dt = cfg.robot.dt
     loop_s = result.steps_per_loop * dt
@@ -1026,7 +1027,6 @@ def figure_occlusion(result: OcclusionResult, *, fig: Any = None) -> Any:
     ax_c.set_ylabel("correct (target chosen)")
     ax_c.set_ylim(0, 1.05)
     ax_c.grid(axis="y", alpha=0.3)
-    ax_c.legend(fontsize=7, loc="lower left", frameon=False)
     ekf = [r for r in result.records if r.tracker == "ekf"]
     band = np.degrees(np.median(np.stack([r.band for r in ekf]), axis=0))
     t_b = (np.arange(band.size) + 1) * dt
@@ -1037,8 +1037,13 @@ def figure_occlusion(result: OcclusionResult, *, fig: Any = None) -> Any:
     ax_e.set_yscale("log")
     ax_e.set_ylim(0.01, 180)
     ax_e.set_xlabel("time without vision (s)")
-    ax_e.set_ylabel("|belief error| of the target's bearing (deg, median over runs)")
-    ax_e.legend(fontsize=7, loc="lower right", frameon=False, ncols=2)
+    ax_e.set_ylabel("|belief error| of the target (deg, median of runs)")
+    handles, labels = ax_c.get_legend_handles_labels()
+    extra = ax_e.get_legend_handles_labels()
+    handles += extra[0][-1:]
+    labels += extra[1][-1:]
+    fig.legend(handles, labels, loc="outside lower center", ncols=5, fontsize=7,
+               frameon=False)
     return root
 
 
