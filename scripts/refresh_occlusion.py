@@ -175,42 +175,49 @@ def render(results: dict[str, dict]) -> str:
             if seen["mean"] < TARGET else
             f"With vision during the move the `learned` tracker chooses the target at "
             f"{_ci(seen)} of the non-occluded locations.")
-        mem = [n for n in learned if tr[n].get("memory")]
-        if mem:
-            bits = []
-            for n in mem:
-                m = tr[n]["memory"]
-                if m.get("initial_rms_deg") is not None:
-                    bits.append(f"rollout training lowered the forward model's error over its "
-                                f"rollouts of the robot's own stream from "
-                                f"{m['initial_rms_deg']:.1f}° to {m['final_rms_deg']:.1f}° rms")
-                else:
-                    bits.append(f"the {n} network ends at {m['final_rms_deg']:.1f}° rms over "
-                                "its windows")
-            lines.append("In stage-3 training (medians over runs), " + _list(bits) + ".")
+        if (tr.get("learned-rollout") or {}).get("memory"):
+            m = tr["learned-rollout"]["memory"]
+            lines.append(
+                "Rollout training does shrink the drift of the belief (median belief error "
+                f"after one loop {tr['learned-rollout']['belief_error_deg']['median'][0]:.1f}° "
+                f"against {tr['learned']['belief_error_deg']['median'][0]:.1f}°; in stage-3 "
+                "training its error over rollouts of the robot's own stream went from "
+                f"{m['initial_rms_deg']:.1f}° to {m['final_rms_deg']:.1f}° rms, medians over "
+                "runs), but not the choices.")
         if lib:
             lrates = {n: _standard(lib[n]) for n in learned if n in lib}
-            lbest = max(lrates, key=lrates.get)
+            memories = [n for n in lrates if n != "learned"]
+            lbest = max(memories, key=lrates.get)
             lseen = lib["learned"]["with_vision"]["correct_unoccluded"]
+            lmem = lib[lbest].get("memory") or {}
+            err = lib[lbest]["belief_error_deg"]
             lines.append(
                 "With the library's scripted networks (`--learning scripted --preset library`, "
-                "whose inverse model does centre the target: with vision "
+                "whose inverse model does keep the target centred: with vision "
                 f"{_ci(lseen)}), the standard trip gives "
                 + _list([f"{_ci(lib[n]['correct_unoccluded'], 0)} ({n})" for n in lrates])
-                + f"; the best measured is {lbest} at {_pct(lrates[lbest])}"
-                + (" -- the 95% target is met." if lrates[lbest] >= TARGET else
-                   f", short of 95%: its belief errs by "
-                   f"{lib[lbest]['belief_error_deg']['median'][0]:.1f}° (median; 90th percentile "
-                   f"{lib[lbest]['belief_error_deg']['p90'][0]:.1f}°) within the loop, where the "
-                   f"EKF's band is ±{results['occlusion-library-scripted']['ekf_band_deg'][0]:.1f}°"
-                   " and the EKF errs by "
-                   f"{lib['ekf']['belief_error_deg']['median'][0]:.1f}°."))
+                + f". The best memory is {lbest} at {_pct(lrates[lbest])} (`learned`: "
+                f"{_pct(lrates['learned'])})"
+                + (": the 95% target is met." if lrates[lbest] >= TARGET else
+                   ", short of 95%, and here the memory is the limit: on the trip its belief "
+                   f"errs by {err['median'][0]:.1f}° (median; 90th percentile "
+                   f"{err['p90'][0]:.1f}°) within the first loop, where the EKF's band is "
+                   f"±{results['occlusion-library-scripted']['ekf_band_deg'][0]:.1f}° and the "
+                   f"EKF errs by {lib['ekf']['belief_error_deg']['median'][0]:.1f}°"
+                   + (f"; over the stretches of its experience it trained on, rollout "
+                      f"training took its error only from {lmem['initial_rms_deg']:.2f}° to "
+                      f"{lmem['final_rms_deg']:.2f}° rms." if lmem.get("initial_rms_deg")
+                      is not None else ".")))
     if "elman" in tr and "elman-full" in tr:
         a, b = tr["elman"]["correct"]["mean"], tr["elman-full"]["correct"]["mean"]
         pairs = [f"{_pct(x)} vs {_pct(y)}" for x, y in zip(a, b, strict=True)]
+        ma, mb = tr["elman"].get("memory") or {}, tr["elman-full"].get("memory") or {}
         lines.append(
             f"Starting small against full length (elman vs elman-full): {_list(pairs)} at "
-            f"{_list([str(k) for k in loops])} loops.")
+            f"{_list([str(k) for k in loops])} loops"
+            + (f"; on the same frames, starting small ends its training at "
+               f"{ma['final_rms_deg']:.1f}° rms against {mb['final_rms_deg']:.1f}°"
+               if ma.get("final_rms_deg") and mb.get("final_rms_deg") else "") + ".")
     lines += [
         "",
         "`python scripts/refresh_occlusion.py` reruns both runs and rewrites this section.",
