@@ -89,6 +89,9 @@ def render(results: dict[str, dict]) -> str:
     loops, secs = d["loops"], d["blind_seconds"]
     trackers = [t for t in cfg["trackers"] if t in d["trackers"]]
     tr = d["trackers"]
+    from mentaltrack.learners import ElmanTeacher, RolloutTeacher
+
+    el, ro = ElmanTeacher(), RolloutTeacher()  # the defaults the runs used (no tracker_options)
     lines = [
         BEGIN,
         "## Long occlusions and memory",
@@ -99,10 +102,12 @@ def render(results: dict[str, dict]) -> str:
         "chooses the cup nearest the centre of its real view. The learned trackers with a "
         "memory run on the `learned` tracker's own networks (the same seeds), trained further "
         "on the stream of the trained robot's own behaviour: `learned-rollout` its forward "
-        "model on K-step rollouts of itself (back-propagation through time), `elman` an Elman "
-        "network that sees only the cups in view and must keep the rest in its hidden state, "
-        "trained on blind windows growing from 8 to 256 steps (\"starting small\", Elman 1993), "
-        "`elman-full` the same on 256-step windows from the start (as many frames).",
+        f"model on {ro.horizon}-step rollouts of itself (back-propagation through time), "
+        "`elman` an Elman network that sees only the cups in view and must keep the rest in "
+        f"its hidden state ({el.hidden} units), trained on blind windows growing from "
+        f"{el.start_length} to {el.max_length} steps (\"starting small\", Elman 1993), "
+        f"`elman-full` the same on {el.max_length}-step windows from the start (as many "
+        "frames).",
         "",
         f"Default run ({cfg['runs']} runs, seed {cfg['seed']}, `--learning {cfg['learning']} "
         f"--preset {cfg['preset']}`; {d['seconds']:.0f} s on this machine's 2 cores, shared "

@@ -57,6 +57,7 @@ def test_the_committed_runs_are_the_configurations_named(name):
     from mentaltrack.tasks.occlusion import DEFAULT_LOOPS, occlusion_key
 
     assert data["loops"] == list(DEFAULT_LOOPS) and loops == max(DEFAULT_LOOPS)
+    assert config["tracker_options"] == {}  # the memories ran on their defaults, as rendered
     assert key == occlusion_key(expected, loops)
 
 

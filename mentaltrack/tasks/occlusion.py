@@ -273,8 +273,8 @@ def random_path(
     The base drives counter-clockwise round the cups' centre ``c``. The
     target distance :math:`r^*(t)` and the speed :math:`v(t)` are smooth
     random processes in their ranges; the heading is steered towards the
-    tangent of the circle through the robot, turned inwards by
-    :math:`r - r^*` (1 rad per m, at most 60 deg): :math:`\\omega = v / r +
+    tangent of the circle through the robot, turned inwards by 60 deg per m
+    of :math:`r - r^*` (at most 60 deg): :math:`\\omega = v / r +
     \\operatorname{wrap}(\\theta^* - \\theta) / 1\\,s`, within 90% of the
     limits. The path is simulated with the base's exact zero-order hold
     (:func:`~mentaltrack.dynamics.base_displacement`); the trip adds the
