@@ -42,6 +42,13 @@ FIELDS = [f.name for f in dataclasses.fields(TripResult)]
 def _assert_same_trip(a: TripResult, b: TripResult) -> None:
     for name in FIELDS:
         x, y = getattr(a, name), getattr(b, name)
+        if name == "info":  # each step's TrackerStep.info: dicts of numbers and arrays
+            assert len(x) == len(y), name
+            for step, (dx, dy) in enumerate(zip(x, y, strict=True)):
+                assert dx.keys() == dy.keys(), (name, step)
+                for key in dx:
+                    assert np.array_equal(dx[key], dy[key]), (name, step, key)
+            continue
         assert x.dtype == y.dtype and x.shape == y.shape, name
         assert np.array_equal(x, y), name
 

@@ -45,6 +45,7 @@ EXPECTED_NOTEBOOKS = (
     "04_trackers_compared",
     "05_beyond_the_paper",
     "06_development",
+    "07_long_occlusion",
 )
 ROLE = re.compile(r"\{(func|class|meth|attr|data|mod)\}`([^`]+)`")
 CODE_CELL = re.compile(r"^```\{code-cell\}[^\n]*\n(.*?)^```", re.S | re.M)

@@ -14,6 +14,9 @@
 - :func:`develop`, :func:`run_development`, :class:`DevelopmentConfig` --
   development over experience: the test at checkpoints during learning, per
   training condition (``development``);
+- :func:`blind_loops`, :func:`random_path`, :func:`random_path_trip`,
+  :func:`run_occlusion` -- long occlusions: blind trips of several loops and
+  random paths, against the EKF's information bound (``occlusion``);
 - :class:`ThreeCupsEnv` -- the trip as a gymnasium environment, registered as
   ``mentaltrack/ThreeCups-v0``, and :class:`TrackerPolicy` -- any tracker as its
   policy (``environment``; needs gymnasium, the ``rl`` extra, and is imported
@@ -26,6 +29,14 @@ from typing import TYPE_CHECKING, Any
 from mentaltrack.tasks.config import ExperimentConfig
 from mentaltrack.tasks.development import DevelopmentConfig, develop, run_development
 from mentaltrack.tasks.experiment import run_experiment
+from mentaltrack.tasks.occlusion import (
+    BlindTrip,
+    RandomPath,
+    blind_loops,
+    random_path,
+    random_path_trip,
+    run_occlusion,
+)
 from mentaltrack.tasks.protocol import TripResult, mental_tracking_trip
 from mentaltrack.tasks.registry import TrackerSpec
 from mentaltrack.tasks.reproduction import reproduce
@@ -61,6 +72,12 @@ __all__ = [
     "DevelopmentConfig",
     "develop",
     "run_development",
+    "BlindTrip",
+    "RandomPath",
+    "blind_loops",
+    "random_path",
+    "random_path_trip",
+    "run_occlusion",
     "ThreeCupsEnv",
     "TrackerPolicy",
     "Episode",

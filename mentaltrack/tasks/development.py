@@ -82,7 +82,12 @@ from mentaltrack.tasks.experiment import (
     check_resources,
     evaluate_run,
 )
-from mentaltrack.tasks.registry import _learned_data, _learned_setup, resolve_specs
+from mentaltrack.tasks.registry import (
+    LIBRARY_VERSIONS,
+    _learned_data,
+    _learned_setup,
+    resolve_specs,
+)
 from mentaltrack.tasks.scoring import Rate, rate_interval, summarise_choices
 from mentaltrack.tasks.store import DamagedFileWarning, RunRecord, Store, check_output_dir
 
@@ -958,7 +963,10 @@ def _unit_path(config: DevelopmentConfig, condition: str, run: int) -> str:
 
 
 def _binding(config: DevelopmentConfig, condition: str, run: int) -> dict:
-    return {"key": config.unit_key(condition), "condition": condition, "run": int(run)}
+    """What a unit is bound to, the learned tracker's version included (another
+    version's unit is recomputed)."""
+    return {"key": config.unit_key(condition), "condition": condition, "run": int(run),
+            "version": LIBRARY_VERSIONS[_TRACKER]}
 
 
 def _damaged(store: Store, config: DevelopmentConfig, condition: str, run: int, reason: str
