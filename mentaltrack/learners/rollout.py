@@ -468,49 +468,69 @@ class RolloutTeacher(_Hyperparameters):
         gens = [np.random.Generator(np.random.PCG64(derived_seed(s, _WINDOW_STREAM)))
                 for s in ss]
         t0 = time.perf_counter()
+        n_blocks = -(-h["steps"] // h["record_every"])
+        curve = np.zeros((r, n_blocks))
+        first = np.zeros(r)
+        wf = np.zeros((r, pairs[0].forward_weights.size))
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
-        try:
-            theta = np.stack([p.forward_weights for p in pairs]).astype(np.float64)
-            opt = _fused.Adam(theta.shape, np.float64, h["betas"], 1e-8)
-            # the loss in the networks' output units (mean output scale of each run)
-            unit2 = torch.tensor(np.stack([p.scaling.output_scale for p in pairs]).mean(-1) ** 2)
-            n_blocks = -(-h["steps"] // h["record_every"])
-            curve = np.zeros((r, n_blocks))
-            counts = np.zeros(n_blocks)
-            first = None
-            bar = None
-            if self.progress:
-                from tqdm.auto import tqdm
+        bar = None
+        if self.progress:
+            from tqdm.auto import tqdm
 
-                bar = tqdm(total=h["steps"], desc="rollout training", unit="step", leave=False)
-            for step in range(h["steps"]):
-                pick = np.stack([starts[g.integers(0, starts.size, h["batch_size"])]
-                                 for g in gens])
-                windows = sequences.windows(pick, h["horizon"])
-                w = torch.from_numpy(theta).requires_grad_()
-                loss = rollout_loss(pairs, w, windows)
-                (loss / unit2).sum().backward()
-                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step,
-                           learning_rate(h["lr"], h["lr_schedule"], step, h["steps"]))
-                rad2 = loss.detach().numpy()
-                if first is None:
-                    first = rad2.copy()
-                curve[:, step // h["record_every"]] += rad2
-                counts[step // h["record_every"]] += 1
-                if bar is not None:
-                    bar.update(1)
-            if bar is not None:
-                bar.close()
-            wf = theta
+            bar = tqdm(total=r * h["steps"], desc="rollout training", unit="step", leave=False)
+        try:
+            # One run at a time: a batched matrix product of PyTorch's CPU backend
+            # (MKL) rounds a run's result differently with other runs beside it (and
+            # with the operands' memory alignment), so each run is trained alone, in
+            # tensors PyTorch allocates, and gets exactly its weights alone.
+            for i in range(r):
+                wf[i], curve[i], first[i] = self._fit_run(
+                    sequences.run(i), pairs[i], starts, gens[i], h, bar)
         finally:
             torch.set_num_threads(threads)
+            if bar is not None:
+                bar.close()
         if not np.isfinite(wf).all():
             raise FloatingPointError("rollout training gave non-finite weights; lower lr")
-        curve /= counts
         self.pairs_ = tuple(p.with_weights(wf[i], p.inverse_weights) for i, p in enumerate(pairs))
         self.result_ = RolloutResult(curve, first, curve[:, -1].copy(), h["steps"],
                                      h["horizon"], h["record_every"],
                                      time.perf_counter() - t0)
         self.n_runs_ = r
         return self
+
+    @staticmethod
+    def _fit_run(sequences: Sequences, pair: LearnedPair, starts: np.ndarray,
+                 gen: np.random.Generator, h: dict, bar: Any
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Train one run's forward model: its weights ``(P_f,)``, curve ``(blocks,)``
+        (rad², the mean per block of ``record_every`` steps) and first loss."""
+        import torch
+
+        theta = pair.forward_weights.astype(np.float64)[None].copy()
+        opt = _fused.Adam(theta.shape, np.float64, h["betas"], 1e-8)
+        # the loss in the networks' output units (the mean output scale)
+        unit2 = float(np.mean(pair.scaling.output_scale)) ** 2
+        n_blocks = -(-h["steps"] // h["record_every"])
+        curve, counts = np.zeros(n_blocks), np.zeros(n_blocks)
+        first = None
+        for step in range(h["steps"]):
+            pick = starts[gen.integers(0, starts.size, h["batch_size"])][None]
+            windows = sequences.windows(pick, h["horizon"])
+            w = torch.tensor(theta, requires_grad=True)
+            loss = rollout_loss((pair,), w, windows)
+            (loss / unit2).sum().backward()
+            grad = w.grad
+            if grad is None:
+                raise RuntimeError("rollout training: the loss has no gradient in the weights")
+            opt.update(theta, _clipped(grad.numpy(), h["max_grad_norm"]), step,
+                       learning_rate(h["lr"], h["lr_schedule"], step, h["steps"]))
+            rad2 = float(loss.detach().numpy()[0])
+            if first is None:
+                first = rad2
+            curve[step // h["record_every"]] += rad2
+            counts[step // h["record_every"]] += 1
+            if bar is not None:
+                bar.update(1)
+        return theta[0], curve / counts, float(first if first is not None else np.nan)

@@ -280,9 +280,10 @@ LIBRARY_VERSIONS: Mapping[str, str] = types.MappingProxyType({
     "servo": "1",
     "still": "1",
     "ukf": "1",
-    "learned-rollout": "1",
-    "elman": "1",
-    "elman-full": "1",
+    # 2: trained one run at a time (each run's weights exactly its own alone)
+    "learned-rollout": "2",
+    "elman": "2",
+    "elman-full": "2",
 })
 
 
