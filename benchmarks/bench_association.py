@@ -76,11 +76,11 @@ def main() -> None:
         number = max(1, args.number // math.factorial(max(m - 4, 1)))
         ours, base = [], []
         for _ in range(args.repeat):  # interleaved rounds
-            ours.append(timeit.timeit(lambda: associate(det, pred, gate=gate,
-                                                        range_gate=range_gate),
-                                      number=number) / number)
-            base.append(timeit.timeit(lambda: by_enumeration(det, pred, gate, range_gate),
-                                      number=number) / number)
+            ours.append(timeit.timeit(lambda det=det, pred=pred: associate(
+                det, pred, gate=gate, range_gate=range_gate), number=number) / number)
+            base.append(timeit.timeit(
+                lambda det=det, pred=pred: by_enumeration(det, pred, gate, range_gate),
+                number=number) / number)
         o, b_ = min(ours), min(base)
         print(f"{m:>3} {o * 1e6:>9.1f} us {b_ * 1e6:>14.1f} us {o / b_:>7.2f}")
     print("ratio: solver / every assignment (best round of each); below 1 the solver is faster")

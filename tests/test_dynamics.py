@@ -30,9 +30,9 @@ from mentaltrack.dynamics import (
     TILT_RATE,
     TURRET,
     TURRET_RATE,
-    V,
     RobotModel,
     RobotParams,
+    V,
     wrap_angle,
 )
 from mentaltrack.dynamics.backends import SINC_SERIES_BELOW, CasadiOps, NumpyOps, TorchOps

@@ -43,7 +43,9 @@ def _short(value: Any) -> str:
 def check_finite_scalar(name: str, value: Any) -> float:
     """Return ``value`` as a float, or raise if it is not a finite real number."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {_short(value)} ({type(value).__name__})")
+        raise TypeError(
+            f"{name} must be a real number, got {_short(value)} ({type(value).__name__})"
+        )
     value = float(value)
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value!r}")

@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -147,7 +148,9 @@ class RobotParams:
     camera_height: float = 0.9
 
     def __post_init__(self) -> None:
-        for name in ("dt", "v_max", "omega_max", "turret_rate_max", "pan_rate_max", "tilt_rate_max"):
+        for name in (
+            "dt", "v_max", "omega_max", "turret_rate_max", "pan_rate_max", "tilt_rate_max"
+        ):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         for name in ("turret_limits", "pan_limits", "tilt_limits"):
             object.__setattr__(self, name, _limits(name, getattr(self, name)))
@@ -159,7 +162,8 @@ class RobotParams:
     def rate_limits(self) -> np.ndarray:
         """Input magnitude limits, shape (5,), in the order of :data:`INPUT_NAMES`."""
         return np.array(
-            [self.v_max, self.omega_max, self.turret_rate_max, self.pan_rate_max, self.tilt_rate_max]
+            [self.v_max, self.omega_max, self.turret_rate_max, self.pan_rate_max,
+             self.tilt_rate_max]
         )
 
     @property
@@ -167,7 +171,7 @@ class RobotParams:
         """Joint angle limits, shape (3, 2): rows turret, pan, tilt; columns low, high."""
         return np.array([self.turret_limits, self.pan_limits, self.tilt_limits])
 
-    def replace(self, **changes: Any) -> "RobotParams":
+    def replace(self, **changes: Any) -> RobotParams:
         """Return a copy with some fields changed (validated again)."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         unknown = set(changes) - set(values)
@@ -669,7 +673,7 @@ class RobotModel:
             params=_iosystem_params(base),
         )
 
-    def simulate(self, x0: Any, inputs: Any) -> "tuple[np.ndarray, np.ndarray]":
+    def simulate(self, x0: Any, inputs: Any) -> tuple[np.ndarray, np.ndarray]:
         """Simulate ``x[n+1] = f(x[n], u[n])`` from ``x0`` (NumPy).
 
         Parameters

@@ -60,7 +60,8 @@ class Abilities:
             if not isinstance(getattr(self, attr), (bool, np.bool_)):
                 raise TypeError(f"{attr} must be a bool, got {getattr(self, attr)!r}")
         object.__setattr__(
-            self, "body_share", check_interval("body_share", self.body_share, 0.0, 1.0, closed=(True, True))
+            self, "body_share",
+            check_interval("body_share", self.body_share, 0.0, 1.0, closed=(True, True)),
         )
 
     def joint_rates(self, gaze_rate: Any) -> np.ndarray:
