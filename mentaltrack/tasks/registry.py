@@ -189,7 +189,8 @@ class TrackerSpec:
     train: Callable[[TrainContext], Sequence[Trained]] | None = None
     check: Callable[[ExperimentConfig], None] | None = None
     codec: ModelCodec | None = None
-    version: str | None = None
+    # None (the default): the code's version, computed by __post_init__; once built, a str
+    version: str = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -203,7 +204,7 @@ class TrackerSpec:
         if self.codec is not None and not isinstance(self.codec, ModelCodec):
             raise TypeError(f"codec must be a ModelCodec or None, got {self.codec!r}")
         if self.version is None:
-            roots = [self.build, self.train, self.check]
+            roots: list[Callable[..., object] | None] = [self.build, self.train, self.check]
             if self.codec is not None:
                 roots += [self.codec.encode, self.codec.decode]
             object.__setattr__(self, "version", code_version(*(f for f in roots if f)))
@@ -796,8 +797,9 @@ def resolve_specs(
             f"for unknown {unknown}"
         )
     for name in config.trackers:
-        if available[name].check is not None:
-            available[name].check(config)
+        check = available[name].check
+        if check is not None:
+            check(config)
     return available
 
 

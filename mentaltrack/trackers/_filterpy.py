@@ -35,6 +35,8 @@ class DeadReckoningEKF(ExtendedKalmanFilter):
         Step length, s.
     """
 
+    x: np.ndarray  # filterpy's state column, shape (dim_x, 1) (filterpy has no types)
+
     def __init__(self, dim_x: int, dim_z: int, dt: float) -> None:
         super().__init__(dim_x, dim_z)
         self.dt = dt

@@ -88,8 +88,16 @@ class MentalTracker(Protocol):
     [-pi, pi]; :func:`mentaltrack.tasks.protocol.check_tracker_step`).
     """
 
-    abilities: Abilities
-    name: str
+    # read-only properties: a frozen dataclass's fields satisfy them
+    @property
+    def abilities(self) -> Abilities:
+        """The developmental stage the tracker acts in."""
+        ...
+
+    @property
+    def name(self) -> str:
+        """Short name used in results."""
+        ...
 
     def reset(
         self, observation: LabelledObservation, joints: np.ndarray, target: int

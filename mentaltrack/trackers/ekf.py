@@ -285,7 +285,8 @@ class EKFTracker:
     n_cups: int = 3
     filter: str = "ekf"
     sigma_points: tuple[float, float, float] = (0.1, 2.0, 0.0)
-    name: str | None = None
+    # None (the default): the filter's name, set by __post_init__
+    name: str = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         if not isinstance(self.abilities, Abilities):

@@ -22,7 +22,8 @@ the frame not yet read; nothing is mutated.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -100,9 +101,12 @@ class ElmanTracker:
     """
 
     model: ElmanModel
-    abilities: Abilities | None = None
-    params: RobotParams | None = None
+    # None (the default) is resolved by __post_init__: once built, never None
+    abilities: Abilities = None  # type: ignore[assignment]
+    params: RobotParams = None  # type: ignore[assignment]
     name: str = "elman"
+    if TYPE_CHECKING:  # set by __post_init__ (not a dataclass field)
+        _u_max: float = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, ElmanModel):

@@ -20,8 +20,8 @@ learnt to track it visually. The networks are a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -114,9 +114,12 @@ class LearnedTracker:
     """
 
     pair: LearnedPair
-    abilities: Abilities | None = None
-    params: RobotParams | None = None
+    # None (the default) is resolved by __post_init__: once built, never None
+    abilities: Abilities = None  # type: ignore[assignment]
+    params: RobotParams = None  # type: ignore[assignment]
     name: str = "learned"
+    if TYPE_CHECKING:  # set by __post_init__ (not a dataclass field)
+        _u_max: float = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.pair, LearnedPair):

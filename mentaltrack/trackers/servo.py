@@ -182,7 +182,7 @@ def _observation_lists(
     b, r, vis = observation.bearing, observation.range, observation.visible
     b_list, r_list = _clean_list(b, shape), _clean_list(r, shape)
     clean = b_list is not None and r_list is not None
-    if not clean:
+    if b_list is None or r_list is None:  # (not clean, spelt so that the lists narrow)
         b = check_array(f"{name}.bearing", b, last=shape, ndim=1)
         r = check_array(f"{name}.range", r, last=shape, ndim=1)
         b_list, r_list = b.tolist(), r.tolist()
