@@ -42,7 +42,7 @@ imported on first use (``mentaltrack.learners.ForwardModel``), so importing
 this package does not import PyTorch.
 """
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mentaltrack.learners.curriculum import SCHEDULES as CURRICULUM_SCHEDULES
 from mentaltrack.learners.curriculum import StageTraining, train_stages
@@ -93,6 +93,9 @@ from mentaltrack.learners.training import (
     StopRule,
     TrainingResult,
 )
+
+if TYPE_CHECKING:  # imported on first use at run time (__getattr__): PyTorch is heavy
+    from mentaltrack.learners._torch import ForwardModel, InverseModel
 
 __all__ = [
     "ACTIVATIONS",

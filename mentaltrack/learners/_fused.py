@@ -19,10 +19,14 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, TypedDict
 
 import numpy as np
 
 from mentaltrack.learners.networks import Layout, _activate
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 #: Steps of minibatch indices drawn at a time per run.
 _CHUNK = 1024
@@ -61,10 +65,11 @@ class _ViewCache:
         self._views: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if theta is not self._array:
-            self._views = _views(self.layout, theta)
+        views = self._views
+        if theta is not self._array or views is None:
+            views = self._views = _views(self.layout, theta)
             self._array = theta  # holding the array keeps its identity meaningful
-        return self._views
+        return views
 
 
 def _slope_into(act: str, a: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -207,10 +212,11 @@ class InverseKernel:
 
     def _frozen(self, runs: np.ndarray) -> np.ndarray:
         key = tuple(runs.tolist())
-        if key != self._runs_key:
-            self._fwd_active = np.ascontiguousarray(self.fwd_theta[runs])
+        active = self._fwd_active
+        if key != self._runs_key or active is None:
+            active = self._fwd_active = np.ascontiguousarray(self.fwd_theta[runs])
             self._runs_key = key
-        return self._fwd_active
+        return active
 
     def __call__(self, theta: np.ndarray, grad: np.ndarray, runs: np.ndarray,
                  idx: np.ndarray) -> np.ndarray:
@@ -244,6 +250,8 @@ class InverseKernel:
             e = o_t
             e += e0
         else:
+            if self.world is None:
+                raise ValueError(f"the {self.mode!r} distal error needs a world (got None)")
             e = self.world(runs, flat, u).reshape(ra, b, 1).astype(dt)
         if self.weights is None:
             du = jac * e  # the command error, scaled units
@@ -259,15 +267,37 @@ class InverseKernel:
 
 
 # ------------------------------------------------------------------ optimisers
+class Optimizer(Protocol):
+    """What :func:`run_phase` needs of an optimiser (:class:`Adam`, :class:`SGD`)."""
+
+    def update(self, theta: np.ndarray, grad: np.ndarray, step: int, lr: float) -> None:
+        """Take one step on the stacked weights ``theta`` in place."""
+        ...
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep the state of these rows (runs) only."""
+        ...
+
+
+class PhaseOptions(TypedDict):
+    """The :func:`run_phase` keywords common to both phases of a fit."""
+
+    batch_size: int
+    make_optimizer: Callable[[tuple[int, int], np.dtype], Optimizer]
+    schedule: str
+    record_every: int
+    progress: bool
+
+
 class Adam:
     """Adam, written as ``torch.optim.Adam`` computes it (per run, elementwise)."""
 
-    def __init__(self, shape: tuple[int, int], dtype: np.dtype, betas: tuple[float, float],
+    def __init__(self, shape: tuple[int, int], dtype: npt.DTypeLike, betas: tuple[float, float],
                  eps: float) -> None:
         self.m = np.zeros(shape, dtype)
         self.v = np.zeros(shape, dtype)
         self.b1, self.b2, self.eps = betas[0], betas[1], eps
-        self.dtype = np.dtype(dtype)
+        self.dtype: np.dtype[Any] = np.dtype(dtype)
         self.tmp = np.empty(shape, dtype)
 
     def update(self, theta: np.ndarray, grad: np.ndarray, step: int, lr: float) -> None:
@@ -298,10 +328,10 @@ class Adam:
 class SGD:
     """SGD with momentum, written as ``torch.optim.SGD`` computes it."""
 
-    def __init__(self, shape: tuple[int, int], dtype: np.dtype, momentum: float) -> None:
+    def __init__(self, shape: tuple[int, int], dtype: npt.DTypeLike, momentum: float) -> None:
         self.buf = np.zeros(shape, dtype)
         self.mu = momentum
-        self.dtype = np.dtype(dtype)
+        self.dtype: np.dtype[Any] = np.dtype(dtype)
 
     def update(self, theta: np.ndarray, grad: np.ndarray, step: int, lr: float) -> None:
         ty = self.dtype.type
@@ -378,7 +408,7 @@ def run_phase(
     max_steps: int,
     threshold: float,
     patience: int,
-    make_optimizer: Callable[[tuple[int, int], np.dtype], object],
+    make_optimizer: Callable[[tuple[int, int], np.dtype], Optimizer],
     lr: float,
     schedule: str,
     record_every: int,

@@ -91,6 +91,12 @@ class ForwardModel(nn.Module):
     :class:`~mentaltrack.learners.networks.Layout` (:meth:`flat_weights`).
     """
 
+    # buffers (register_buffer): tensors, not the Tensor | Module of nn.Module.__getattr__
+    input_offset: torch.Tensor
+    input_scale: torch.Tensor
+    output_offset: torch.Tensor
+    output_scale: torch.Tensor
+
     def __init__(self, spec: NetworkSpec | None = None, scaling: Scaling | None = None,
                  dtype: Any = None) -> None:
         super().__init__()
@@ -196,6 +202,12 @@ class InverseModel(nn.Module):
     dtype : torch.dtype, optional
         Parameter dtype (default ``torch.float64``).
     """
+
+    # buffers (register_buffer): tensors, not the Tensor | Module of nn.Module.__getattr__
+    input_offset: torch.Tensor
+    input_scale: torch.Tensor
+    command_offset: torch.Tensor
+    command_scale: torch.Tensor
 
     def __init__(self, spec: NetworkSpec | None = None, scaling: Scaling | None = None,
                  dtype: Any = None) -> None:

@@ -122,7 +122,10 @@ def _data(model: RobotModel, abilities: Any, seeds: list, config: Any, camera: C
           odometry: Odometry | None) -> Any:
     """The experience of a batch: a World to act in (online) or recorded (scripted)."""
     if isinstance(config, OnlineExperience):
-        return World(model, abilities, seeds, config, camera=camera, odometry=odometry)
+        # (World's defaults, spelt out: its fields are typed as once built, never None)
+        return World(model, abilities, seeds, config,
+                     camera=Camera(model) if camera is None else camera,
+                     odometry=Odometry() if odometry is None else odometry)
     return generate_experience(model, abilities, seeds, config, camera=camera,
                                odometry=odometry)
 
@@ -266,7 +269,8 @@ def train_stages(
         fwd = _cat_phase([out[1][k].forward for out in outs])
         inv = _cat_phase([out[1][k].inverse for out in outs])
         ns = np.concatenate([out[1][k].n_samples for out in outs])
-        results[k] = TrainingResult(fwd.select(inverse), inv.select(inverse), ns[inverse])
+        runs = inverse.tolist()
+        results[k] = TrainingResult(fwd.select(runs), inv.select(runs), ns[inverse])
     return StageTraining(
         schedule, order, len(ss), pairs, results,
         float(sum(o[2] for o in outs)), float(sum(o[3] for o in outs)),

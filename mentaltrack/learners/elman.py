@@ -653,6 +653,8 @@ class ElmanTeacher(_Hyperparameters):
                 w = torch.from_numpy(theta).requires_grad_()
                 loss = _window_loss(spec, scaling, w, windows, see)
                 (loss / float(np.mean(scaling.output_scale)) ** 2).sum().backward()
+                if w.grad is None:
+                    raise RuntimeError("Elman training: backward() gave the weights no gradient")
                 opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step,
                            learning_rate(h["lr"], h["lr_schedule"], step, len(lengths)))
                 curve[:, step // h["record_every"]] += loss.detach().numpy()

@@ -70,7 +70,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import numpy as np
 
@@ -553,10 +553,19 @@ class World:
     model: RobotModel
     abilities: Any
     seeds: Any
-    config: OnlineExperience | None = None
-    camera: Camera | None = None
-    odometry: Odometry | None = None
+    # None (the default) is resolved by __post_init__: once built, never None
+    config: OnlineExperience = None  # type: ignore[assignment]
+    camera: Camera = None  # type: ignore[assignment]
+    odometry: Odometry = None  # type: ignore[assignment]
     schedule: Callable[[np.ndarray], tuple[Any, Any]] | None = None
+    if TYPE_CHECKING:  # set by __post_init__ (not dataclass fields)
+        _wide: Camera = dataclasses.field(init=False)
+        _m: int = dataclasses.field(init=False)
+        _dt: float = dataclasses.field(init=False)
+        _half_fov: float = dataclasses.field(init=False)
+        _rate_max: np.ndarray = dataclasses.field(init=False)
+        _joint_lo: np.ndarray = dataclasses.field(init=False)
+        _joint_hi: np.ndarray = dataclasses.field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, RobotModel):
@@ -1034,6 +1043,8 @@ class OnlineLearning:
                 wi[r] = lam * i0 + (1.0 - lam) * wi[r] if lam < 1.0 else i0
         ws, sensed = world.start()
         frame = sensed.restart
+        if frame is None or sensed.restart_joints is None:
+            raise RuntimeError("World.start() returned no episode start (restart is None)")
         moments = lambda w: (np.zeros_like(w),) if h.optimizer == "sgd" else (  # noqa: E731
             np.zeros_like(w), np.zeros_like(w))
         blocks = [-(-rule.max_steps // h.record_every) for rule in (h.forward_stop,
@@ -1106,6 +1117,12 @@ class OnlineLearning:
         """
         return self._advance(state, steps, record=True, learn=learn)
 
+    @overload
+    def _advance(self, state: OnlineState, steps: int | None, record: Literal[True],
+                 learn: bool = ...) -> tuple[OnlineState, Stream]: ...
+    @overload
+    def _advance(self, state: OnlineState, steps: int | None, record: Literal[False],
+                 learn: bool = ...) -> tuple[OnlineState, None]: ...
     def _advance(self, state: OnlineState, steps: int | None, record: bool, learn: bool = True
                  ) -> tuple[OnlineState, Stream | None]:
         if not isinstance(state, OnlineState):
@@ -1158,6 +1175,8 @@ class OnlineLearning:
 
             # 2. the world step: f, then the camera (unlabelled detections)
             ws, sensed = world.step(ws, u_v)
+            if sensed.detections is None:
+                raise RuntimeError("World.step() returned no detections")
 
             # 3. the robot's own association: its last frame turned by its own gaze rotation
             turned = sensed.joints[:, 0] + sensed.joints[:, 1] - gaze
@@ -1199,6 +1218,8 @@ class OnlineLearning:
             # the next step starts from this frame, or from a new episode's labelled one
             step, t, taken = step + 1, t + 1, taken + 1
             if sensed.restart is not None:
+                if sensed.restart_joints is None:
+                    raise RuntimeError("World.step() began an episode without its joints")
                 frame, joints, t = sensed.restart, sensed.restart_joints, 0
                 rest = joints[:, 0] + joints[:, 1]
                 noise = self._robot_noise(step)

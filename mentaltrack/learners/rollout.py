@@ -491,6 +491,8 @@ class RolloutTeacher(_Hyperparameters):
                 w = torch.from_numpy(theta).requires_grad_()
                 loss = rollout_loss(pairs, w, windows)
                 (loss / unit2).sum().backward()
+                if w.grad is None:
+                    raise RuntimeError("rollout training: backward() gave the weights no gradient")
                 opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step,
                            learning_rate(h["lr"], h["lr_schedule"], step, h["steps"]))
                 rad2 = loss.detach().numpy()
@@ -508,6 +510,8 @@ class RolloutTeacher(_Hyperparameters):
         if not np.isfinite(wf).all():
             raise FloatingPointError("rollout training gave non-finite weights; lower lr")
         curve /= counts
+        if first is None:
+            raise ValueError("rollout training took no step (steps must be >= 1)")
         self.pairs_ = tuple(p.with_weights(wf[i], p.inverse_weights) for i, p in enumerate(pairs))
         self.result_ = RolloutResult(curve, first, curve[:, -1].copy(), h["steps"],
                                      h["horizon"], h["record_every"],

@@ -826,14 +826,14 @@ class DistalTeacher:
         out_scale = np.stack([s.output_scale for s in scalings])
 
         # ---------------------------------------------------- forward phase
-        def optimizer(shape: tuple[int, int], dt: np.dtype) -> Any:
+        def optimizer(shape: tuple[int, int], dt: np.dtype) -> _fused.Optimizer:
             if h.optimizer == "adam":
                 return _fused.Adam(shape, dt, h.betas, h.eps)
             return _fused.SGD(shape, dt, h.momentum)
 
-        common = dict(batch_size=h.batch_size, make_optimizer=optimizer,
-                      schedule=h.lr_schedule, record_every=h.record_every,
-                      progress=h.progress)
+        common: _fused.PhaseOptions = dict(batch_size=h.batch_size, make_optimizer=optimizer,
+                                           schedule=h.lr_schedule, record_every=h.record_every,
+                                           progress=h.progress)
         fk = _fused.ForwardKernel(lay_f, spec.activation, X, T,
                                   out_scale if f_stop.units == "rad2" else None)
         fwd = _fused.run_phase(
