@@ -367,13 +367,13 @@ class _GazeQP:
                        float(params.pan_rate_max)], H)
         lim = params.joint_limits
         joints = _limited_joints(params)
-        C = [np.eye(2 * H)] + [
+        blocks = [np.eye(2 * H)] + [
             (turret if j == TURRET else pan)[step][None, :]
             for step in range(H) for j, _ in joints
         ]
         lo = np.concatenate([-ubx, [lim[row, 0] for _ in range(H) for _, row in joints]])
         hi = np.concatenate([ubx, [lim[row, 1] for _ in range(H) for _, row in joints]])
-        C = np.vstack(C)
+        C = np.vstack(blocks)
         cols = np.arange(2 * H) if body_rotation else np.arange(1, 2 * H, 2)
         fixed = np.setdiff1d(np.arange(2 * H), cols)
         rows = np.flatnonzero(np.abs(C[:, cols]).sum(axis=1) > 0.0)
@@ -507,20 +507,20 @@ def _dual_active_set(
         return w_unc - QiCt[:, a] @ (s * u), u
 
     # a dual feasible start: the guess with its negative multipliers dropped
-    w, u = w_unc, np.zeros(0)
+    w, u0 = w_unc, np.zeros(0)
     while active:
         try:
-            w, u = on_active_set(active, sides)
+            w, u0 = on_active_set(active, sides)
         except np.linalg.LinAlgError:  # a dependent guess: start cold
-            active, sides, w, u = [], [], w_unc, np.zeros(0)
+            active, sides, w, u0 = [], [], w_unc, np.zeros(0)
             break
-        if (u >= 0.0).all():
+        if (u0 >= 0.0).all():
             break
-        drop = int(np.argmin(u))
+        drop = int(np.argmin(u0))
         del active[drop], sides[drop]
         iterations += 1
-        w, u = w_unc, np.zeros(0)
-    u = list(u)
+        w, u0 = w_unc, np.zeros(0)
+    u: list[float] = u0.tolist()
     while True:
         Cw = C @ w
         excess = np.maximum(Cw - hi, lo - Cw)
@@ -571,7 +571,7 @@ def _dual_active_set(
         active = [active[i] for i in order]
         sides = [sides[i] for i in order]
         w, u_arr = on_active_set(active, sides)
-        u = list(np.maximum(u_arr, 0.0))
+        u = np.maximum(u_arr, 0.0).tolist()
     return w, _signed(m, active, sides, u), "solved", iterations
 
 
@@ -752,7 +752,7 @@ def _conic_defaults(name: str, max_iter: int | None, n: int, n_con: int) -> dict
                             "primal_feasibility_tolerance": 1e-10,
                             "dual_feasibility_tolerance": 1e-10}},
     }
-    limit = {
+    limit: dict[str, dict[str, Any]] = {
         "daqp": {"daqp": {"iter_limit": max_iter}},
         "qrqp": {"max_iter": max_iter},
         "osqp": {"osqp": {"max_iter": max_iter}},

@@ -164,8 +164,8 @@ def associate(
     for i, c in enumerate(flat):
         rows, cols = linear_sum_assignment(c)
         choice[i, rows] = cols
-    choice = choice.reshape(pb.shape)
-    take = lambda a: np.take_along_axis(a, choice, axis=-1)  # noqa: E731
+    picks = choice.reshape(pb.shape)
+    take = lambda a: np.take_along_axis(a, picks, axis=-1)  # noqa: E731
     b, r, e, ok = (take(a) for a in (detections.bearing, detections.range,
                                      detections.elevation, detections.valid))
     ok = ok & (wrap_angle(b - pb) ** 2 < gate * gate)

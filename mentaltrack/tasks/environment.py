@@ -61,6 +61,9 @@ __all__ = ["ENV_ID", "ThreeCupsEnv", "TrackerPolicy", "Episode", "run_policy"]
 #: The id under which :class:`ThreeCupsEnv` is registered with gymnasium.
 ENV_ID = "mentaltrack/ThreeCups-v0"
 
+# One observation of the Dict space: arrays, and ``"frame"`` a NumPy integer.
+_Observation = dict[str, np.ndarray | np.int64]
+
 
 class ThreeCupsEnv(gymnasium.Env):
     """The paper's test trip round the three cups, the gaze rate as the action.
@@ -158,7 +161,7 @@ class ThreeCupsEnv(gymnasium.Env):
         m = self.model.n_landmarks
         u_max = max_gaze_rate(self.abilities, self.params)
         lim = self.params
-        self.action_space = spaces.Box(-u_max, u_max, shape=(1,), dtype=np.float64)
+        self.action_space: spaces.Box = spaces.Box(-u_max, u_max, shape=(1,), dtype=np.float64)
         self.observation_space = spaces.Dict({
             "bearing": spaces.Box(-math.pi, math.pi, shape=(m,), dtype=np.float64),
             "range": spaces.Box(0.0, np.inf, shape=(m,), dtype=np.float64),
@@ -190,7 +193,7 @@ class ThreeCupsEnv(gymnasium.Env):
     # ------------------------------------------------------------ the API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    ) -> tuple[_Observation, dict[str, Any]]:
         """Put the robot at location 0 with the target centred, and label the first frame.
 
         Parameters
@@ -221,7 +224,7 @@ class ThreeCupsEnv(gymnasium.Env):
 
     def step(
         self, action: Any
-    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+    ) -> tuple[_Observation, float, bool, bool, dict[str, Any]]:
         """Execute the gaze rate with the locomotion, and observe.
 
         Parameters
@@ -282,7 +285,9 @@ class ThreeCupsEnv(gymnasium.Env):
         return LabelledObservation(y[:m], y[m : 2 * m], y[2 * m :], np.ones(m, dtype=bool))
 
     def _observation(self, frame: LabelledObservation | None, moving: bool = True
-                     ) -> dict[str, np.ndarray]:
+                     ) -> _Observation:
+        if self._x is None:
+            raise RuntimeError("call reset() before asking for an observation")
         m = self._m
         zeros = np.zeros(m)
         ec = self._move.efference_copy if moving else None

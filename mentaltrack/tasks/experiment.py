@@ -289,7 +289,7 @@ def _train_chain(
     spec: TrackerSpec,
     want: tuple[tuple[int, int], ...],
     cached: Mapping[tuple[int, int], Trained],
-) -> tuple[dict, dict]:
+) -> tuple[dict[tuple[int, int], tuple[Any, dict]], dict[tuple[int, int], tuple]]:
     """Train what ``want`` needs and ``cached`` lacks.
 
     Returns ``(models, new)``: ``models[(k, r)] = (model, training dict)`` for

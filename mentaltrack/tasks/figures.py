@@ -278,9 +278,9 @@ def figure_view(
     loc = np.arange(n)
     deg = np.degrees
     occluded = np.flatnonzero(scene.occluded())
-    for k in occluded:
-        ax.axvspan(k - 0.5, k + 0.5, color="#bbbbbb", alpha=0.35, linewidth=0,
-                   label="a cup hidden by another" if k == occluded[0] else None)
+    for hidden in occluded:
+        ax.axvspan(hidden - 0.5, hidden + 0.5, color="#bbbbbb", alpha=0.35, linewidth=0,
+                   label="a cup hidden by another" if hidden == occluded[0] else None)
     half = math.degrees(result.config.field_of_view / 2)
     ax.axhline(0, color="black", linewidth=0.8)
     for s in (-1, 1):

@@ -793,8 +793,9 @@ def _summaries(config: ExperimentConfig, loops: tuple[int, ...], done: Mapping,
 
 def _memory_facts(recs: Sequence[OcclusionRecord]) -> dict | None:
     """Median over runs of the stage-3 memory training's losses, as rms deg, or None."""
-    facts = [((r.training or {}).get("stage") or {}).get("memory") for r in recs]
-    if not facts or any(not isinstance(f, dict) for f in facts):
+    found = [((r.training or {}).get("stage") or {}).get("memory") for r in recs]
+    facts = [f for f in found if isinstance(f, dict)]
+    if not facts or len(facts) != len(found):
         return None
 
     def rms(key: str) -> float | None:
@@ -1034,7 +1035,10 @@ def figure_occlusion(result: OcclusionResult, *, fig: Any = None) -> Any:
     ax_c.set_ylim(0, 1.05)
     ax_c.grid(axis="y", alpha=0.3)
     ekf = [r for r in result.records if r.tracker == "ekf"]
-    band = np.degrees(np.median(np.stack([r.band for r in ekf]), axis=0))
+    bands = [r.band for r in ekf if r.band is not None]
+    if len(bands) != len(ekf):
+        raise ValueError("every EKF record must carry its 95% band (OcclusionRecord.band)")
+    band = np.degrees(np.median(np.stack(bands), axis=0))
     t_b = (np.arange(band.size) + 1) * dt
     ax_e.fill_between(t_b, 1e-3, band, color="#BBBBBB", alpha=0.6, linewidth=0,
                       label="EKF predicted 95% band")

@@ -177,7 +177,7 @@ class ExperimentResult:
                     n_cups=scene.n_cups,
                 )
         return cls(config=config, records=records, summaries=summaries,
-                   computed=tuple(tuple(c) for c in computed), seconds=seconds,
+                   computed=tuple((n, k, r) for n, k, r in computed), seconds=seconds,
                    versions=dict(versions or {}))
 
     def record(self, tracker: str, stage: int, run: int) -> RunRecord:

@@ -106,7 +106,8 @@ class Scene:
     """
 
     cups: Any
-    labels: tuple[str, ...] | None = None
+    # None (the default) is resolved by __post_init__: once built, never None
+    labels: tuple[str, ...] = None  # type: ignore[assignment]
     target: int = 0
     cup_radius: float = 0.04
     cup_height: float = 0.8
@@ -208,7 +209,7 @@ class Scene:
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
-        return self.to_dict() == other.to_dict()  # type: ignore[attr-defined]
+        return self.to_dict() == other.to_dict()
 
     def __hash__(self) -> int:
         return hash((type(self).__name__, json.dumps(self.to_dict(), sort_keys=True)))

@@ -63,6 +63,7 @@ import math
 import os
 import re
 import shutil
+import sys
 import tempfile
 import threading
 import warnings
@@ -699,20 +700,9 @@ class _FolderLock:
         os.close(fd)
 
 
-try:  # POSIX
-    import fcntl
-
-    def _try_lock(fd: int, shared: bool = False) -> bool:
-        try:
-            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return False
-        return True
-
-    def _unlock(fd: int) -> None:
-        fcntl.flock(fd, fcntl.LOCK_UN)
-
-except ImportError:  # pragma: no cover - Windows
+# (a platform check, not try/except ImportError: type checkers then read only the
+# current platform's branch, as msvcrt's names exist only in its Windows stubs)
+if sys.platform == "win32":  # pragma: no cover - Windows
     import msvcrt
 
     def _try_lock(fd: int, shared: bool = False) -> bool:  # no shared locks: exclusive
@@ -724,6 +714,19 @@ except ImportError:  # pragma: no cover - Windows
 
     def _unlock(fd: int) -> None:
         msvcrt.locking(fd, msvcrt.LK_UNLCK, 1)
+
+else:  # POSIX
+    import fcntl
+
+    def _try_lock(fd: int, shared: bool = False) -> bool:
+        try:
+            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
+
+    def _unlock(fd: int) -> None:
+        fcntl.flock(fd, fcntl.LOCK_UN)
 
 
 # -------------------------------------------------------------------- store

@@ -392,6 +392,7 @@ def figure_variants(result: VariantsResult, *, fig: Any = None) -> Any:
     for ax, fam in zip(axes, fams, strict=False):
         rows = [r for r in result.rows if r.family == fam]
         names = list(dict.fromkeys(v.name for v in result.variants if v.family == fam))
+        groups: list[tuple[str, int]] | list[str]
         if fam == "landmark":
             groups = list(dict.fromkeys((r.tracker, r.stage) for r in rows))
             labels = [f"{t}\nstage {k}" for t, k in groups]
