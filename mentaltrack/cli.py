@@ -31,9 +31,22 @@ module imports nothing heavy at its top, so ``mentaltrack --help`` is instant.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+
+# (not `from typing import TYPE_CHECKING`: typing alone would add some 10 ms to
+# `mentaltrack --help`; type checkers take any TYPE_CHECKING name as true)
+TYPE_CHECKING = False
+if TYPE_CHECKING:  # for the annotations only: the commands import these on use
+    from typing import Any, NoReturn
+
+    from mentaltrack.tasks.config import ExperimentConfig
+    from mentaltrack.tasks.development import DevelopmentResult
+    from mentaltrack.tasks.occlusion import OcclusionResult
+    from mentaltrack.tasks.results import ExperimentResult
+    from mentaltrack.tasks.scene import Scene
 
 __all__ = ["main", "build_parser"]
 
@@ -55,7 +68,7 @@ _CONDITIONS = ("active-tracking", "active-still", "passive-tracking", "passive-s
 class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line: ``mentaltrack ...: error: ...``."""
 
-    def error(self, message: str) -> None:  # noqa: D401 - argparse's hook
+    def error(self, message: str) -> NoReturn:  # noqa: D401 - argparse's hook
         """Print a one-line error and exit with status 2.
 
         Parameters
@@ -241,7 +254,7 @@ def _check_develop_args(args: argparse.Namespace) -> dict:
     return {"config": config}
 
 
-def _check_args(args: argparse.Namespace) -> dict:
+def _check_args(args: argparse.Namespace) -> dict[str, Any]:
     """Validate the parsed arguments; return what the command needs (no heavy import)."""
     if args.command == "develop":
         return _check_develop_args(args)
@@ -261,7 +274,7 @@ def _check_args(args: argparse.Namespace) -> dict:
         raise _UsageError(f"argument --trackers: repeated name in {args.trackers!r}")
     _check_common(args)
     out = args.out
-    checked = {"trackers": tuple(names), "scene": _read_scene(args.scene)}
+    checked: dict[str, Any] = {"trackers": tuple(names), "scene": _read_scene(args.scene)}
     if args.command == "occlusion":
         checked["loops"] = _loops(args)
     config = checked["config"] = _config(args, checked)  # the whole configuration, before any work
@@ -299,7 +312,7 @@ def _loops(args: argparse.Namespace) -> tuple[int, ...]:
     return tuple(sorted(loops))
 
 
-def _read_scene(path: str | None) -> object:
+def _read_scene(path: str | None) -> Scene | None:
     """The :class:`~mentaltrack.tasks.Scene` of a JSON file, or None for the default."""
     if path is None:
         return None
@@ -330,7 +343,7 @@ def _check_writable(out: str) -> None:
         raise _UsageError(f"argument --out: {exc}") from None
 
 
-def _config(args: argparse.Namespace, checked: dict) -> object:
+def _config(args: argparse.Namespace, checked: dict[str, Any]) -> ExperimentConfig:
     from mentaltrack.tasks.config import ExperimentConfig
 
     changes: dict = {"seed": args.seed, "trackers": checked["trackers"],
@@ -345,10 +358,8 @@ def _config(args: argparse.Namespace, checked: dict) -> object:
         raise _UsageError(f"bad configuration: {exc}") from None
 
 
-def _backend_context(args: argparse.Namespace) -> object:
+def _backend_context(args: argparse.Namespace) -> contextlib.ExitStack:
     """Start what the chosen backend needs; return a context manager that stops it."""
-    import contextlib
-
     stack = contextlib.ExitStack()
     if args.backend == "dask":
         from distributed import Client, LocalCluster
@@ -365,27 +376,27 @@ def _backend_context(args: argparse.Namespace) -> object:
     return stack
 
 
-def _report(result: object, out: str) -> str:
+def _report(result: ExperimentResult, out: str) -> str:
     lines = []
-    for name, by_stage in result.summaries.items():  # type: ignore[attr-defined]
+    for name, by_stage in result.summaries.items():
         cells = [
             f"stage {k}: correct {s.correct.mean:.0%}, egocentric {s.agree_egocentric.mean:.0%}"
             for k, s in by_stage.items()
         ]
         lines.append(f"  {name:8s} " + "; ".join(cells))
-    computed = len(result.computed)  # type: ignore[attr-defined]
-    total = len(result.records)  # type: ignore[attr-defined]
+    computed = len(result.computed)
+    total = len(result.records)
     head = (f"mentaltrack: wrote {out} ({computed} of {total} runs computed, "
             f"{total - computed} reused)")
     return "\n".join([head, *lines])
 
 
-def _develop_report(result: object, out: str) -> str:
-    computed = len(result.computed)  # type: ignore[attr-defined]
-    total = len(result.runs)  # type: ignore[attr-defined]
+def _develop_report(result: DevelopmentResult, out: str) -> str:
+    computed = len(result.computed)
+    total = len(result.runs)
     lines = [f"mentaltrack: wrote {out} ({computed} of {total} (condition, run) units computed, "
              f"{total - computed} reused)"]
-    for name, t in result.trajectories.items():  # type: ignore[attr-defined]
+    for name, t in result.trajectories.items():
         tr = t.transition
         when = ("never" if tr is None else
                 f"median run at {tr.median} steps ({tr.transitioned} of {tr.runs} runs)")
@@ -394,22 +405,22 @@ def _develop_report(result: object, out: str) -> str:
     return "\n".join(lines)
 
 
-def _occlusion_report(result: object, out: str) -> str:
-    loops = result.loops  # type: ignore[attr-defined]
-    computed = len(result.computed)  # type: ignore[attr-defined]
-    total = len(result.records)  # type: ignore[attr-defined]
+def _occlusion_report(result: OcclusionResult, out: str) -> str:
+    loops = result.loops
+    computed = len(result.computed)
+    total = len(result.records)
     lines = [f"mentaltrack: wrote {os.path.join(out, 'occlusion.json')}, occlusion.csv and "
              f"occlusion.png ({computed} of {total} trips computed, {total - computed} reused)"]
-    for name, s in result.summaries.items():  # type: ignore[attr-defined]
+    for name, s in result.summaries.items():
         cells = "; ".join(f"{k} loop{'s' if k > 1 else ''}: {r.mean:.0%}"
                           for k, r in zip(loops, s.correct, strict=True))
         lines.append(f"  {name:15s} correct {cells}")
-    band = ", ".join(f"{b:.1f}" for b in result.ekf_band)  # type: ignore[attr-defined]
+    band = ", ".join(f"{b:.1f}" for b in result.ekf_band)
     lines.append(f"  EKF predicted 95% band of the target's bearing (deg): {band}")
     return "\n".join(lines)
 
 
-def _run(args: argparse.Namespace, checked: dict) -> int:
+def _run(args: argparse.Namespace, checked: dict[str, Any]) -> int:
     config = checked["config"]
     if args.jobs is None and args.quick and args.backend is None:
         args.jobs = 1
@@ -445,13 +456,12 @@ def _run(args: argparse.Namespace, checked: dict) -> int:
     return 0
 
 
-def _one_line_warnings(sub: str) -> object:
+def _one_line_warnings(sub: str) -> contextlib.AbstractContextManager[None]:
     """A context in which each warning is printed as one line: ``<sub>: warning: ...``."""
-    import contextlib
     import warnings
 
     @contextlib.contextmanager
-    def context() -> object:
+    def context() -> Iterator[None]:
         with warnings.catch_warnings():
             def show(message: object, category: type, filename: str, lineno: int,
                      file: object = None, line: object = None) -> None:
