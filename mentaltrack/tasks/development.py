@@ -528,11 +528,13 @@ def train_checkpointed(config: DevelopmentConfig, condition: str, runs: Sequence
         init = final
     out = []
     for i, r in enumerate(runs):
-        got = kept[i]
+        got = [k for k in kept[i] if k is not None]
+        if len(got) != C:
+            raise RuntimeError(f"run {r}: {C - len(got)} of the {C} checkpoints kept no networks")
         out.append(CheckpointedRun(
             condition=condition, run=r, steps=ckpts,
-            pairs=tuple(p for p, _ in got),  # type: ignore[misc]
-            trained_stage=tuple(int(s) for _, s in got),  # type: ignore[misc]
+            pairs=tuple(p for p, _ in got),
+            trained_stage=tuple(int(s) for _, s in got),
             training={"experience": int(offset[i]), "trainings": facts[i]},
         ))
     return tuple(out)
