@@ -471,3 +471,46 @@ def test_association_is_batched_over_leading_axes():
         one = associate(d, p, range_gate=0.4)
         assert np.array_equal(got.bearing.reshape(6, 3)[i], one.bearing)
         assert np.array_equal(got.visible.reshape(6, 3)[i], one.visible)
+
+
+# ------------- association: the enumeration up to 4 cups agrees with SciPy's solver
+@pytest.mark.parametrize("m", [1, 2, 3, 4])
+def test_enumerated_assignment_equals_linear_sum_assignment(m):
+    from scipy.optimize import linear_sum_assignment
+
+    from mentaltrack.sensors.association import _least_cost_assignment
+
+    rng = np.random.default_rng(200 + m)
+    # continuous costs, capped like associate's: one least-cost assignment
+    cost = np.minimum(rng.random((500, m, m)), 0.6)
+    got = _least_cost_assignment(cost)
+    for c, g in zip(cost, got, strict=True):
+        rows, cols = linear_sum_assignment(c)
+        if np.sum(c == 0.6) <= 1:  # no tie between capped entries
+            assert np.array_equal(g, cols)
+        assert c[np.arange(m), g].sum() == c[rows, cols].sum()
+    # small integer costs: many ties, and the enumeration's total is still the least
+    cost = rng.integers(0, 3, (500, m, m)).astype(float)
+    got = _least_cost_assignment(cost)
+    for c, g in zip(cost, got, strict=True):
+        rows, cols = linear_sum_assignment(c)
+        assert sorted(g.tolist()) == list(range(m))
+        assert c[np.arange(m), g].sum() == c[rows, cols].sum()
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 4])
+def test_enumerated_association_equals_scipys_frame_for_frame(m, monkeypatch):
+    from mentaltrack.sensors import association
+
+    rng = np.random.default_rng(300 + m)
+    frames = [_frame(rng, m, spread=(0.05, 0.3, 1.0)[i % 3]) for i in range(300)]
+    settings = ((math.radians(8.0), None), (0.2, 0.5), (0.05, None), (0.01, 0.1))
+    got = [associate(d, p, gate=g, range_gate=rg) for d, p in frames for g, rg in settings]
+    monkeypatch.setattr(association, "_PERMUTATIONS", {})  # SciPy's solver for every m
+    want = [associate(d, p, gate=g, range_gate=rg) for d, p in frames for g, rg in settings]
+    n_partly_seen = 0
+    for a, b in zip(got, want, strict=True):
+        for k in ("bearing", "range", "elevation", "visible"):
+            assert np.array_equal(getattr(a, k), getattr(b, k)), k
+        n_partly_seen += bool(m > 1 and a.visible.any() and not a.visible.all())
+    assert m == 1 or n_partly_seen > 100  # capped slots (ties among them) were exercised

@@ -3,9 +3,11 @@
 The cups look alike, so a detection carries no name. The robot keeps each cup's
 identity (its *slot*: A, B, C) by visual tracking: each frame's detections are
 matched to the slots' predicted bearings by the assignment of least total
-squared bearing error, each pair's cost capped at the gate (an optimal linear
-assignment, :func:`scipy.optimize.linear_sum_assignment`: polynomial in the
-number of cups ``m``, where scoring all ``m!`` assignments is not). A slot
+squared bearing error, each pair's cost capped at the gate: up to
+:data:`ENUMERATED_CUPS` cups by scoring every one of the ``m!`` assignments
+(at most 24, one NumPy reduction, without importing SciPy), beyond that by an
+optimal linear assignment, :func:`scipy.optimize.linear_sum_assignment`
+(polynomial in ``m``, where scoring all ``m!`` assignments is not). A slot
 matched to no detection, or to one farther than ``gate``, keeps its predicted
 bearing and is marked not visible for that frame.
 
@@ -15,6 +17,7 @@ The identities are given once, at the start, by the experimenter's labelling
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -26,6 +29,12 @@ from mentaltrack.dynamics.model import wrap_angle
 from mentaltrack.sensors.camera import Detections
 
 __all__ = ["LabelledObservation", "associate", "label_initial", "check_observation"]
+
+#: Up to this many cups, :func:`associate` scores every assignment (4! = 24).
+ENUMERATED_CUPS = 4
+#: Every assignment of ``m`` slots, shape (m!, m), for m = 1 .. ENUMERATED_CUPS.
+_PERMUTATIONS = {m: np.array(list(itertools.permutations(range(m))), dtype=np.intp)
+                 for m in range(1, ENUMERATED_CUPS + 1)}
 
 
 @dataclass(frozen=True)
@@ -149,8 +158,6 @@ def associate(
         if np.shape(getattr(predicted, k)) != pb.shape:
             raise ValueError(f"predicted.{k} must have the shape of predicted.bearing "
                              f"{pb.shape}, got {np.shape(getattr(predicted, k))}")
-    from scipy.optimize import linear_sum_assignment
-
     # cost[..., s, p]: slot s continued by detection p, capped at gate**2 (what an
     # unmatched slot costs); padding costs gate**2 too
     err2 = wrap_angle(detections.bearing[..., None, :] - pb[..., :, None]) ** 2
@@ -159,12 +166,7 @@ def associate(
         far = (pr > 0) & (np.abs(detections.range[..., None, :] - pr) > range_gate)
         err2 = np.where(far, np.inf, err2)
     cost = np.where(detections.valid[..., None, :], np.minimum(err2, gate * gate), gate * gate)
-    flat = cost.reshape(-1, m, m)
-    choice = np.empty((flat.shape[0], m), dtype=np.intp)  # slot s <- detection choice[s]
-    for i, c in enumerate(flat):
-        rows, cols = linear_sum_assignment(c)
-        choice[i, rows] = cols
-    choice = choice.reshape(pb.shape)
+    choice = _least_cost_assignment(cost.reshape(-1, m, m)).reshape(pb.shape)
     take = lambda a: np.take_along_axis(a, choice, axis=-1)  # noqa: E731
     b, r, e, ok = (take(a) for a in (detections.bearing, detections.range,
                                      detections.elevation, detections.valid))
@@ -177,6 +179,34 @@ def associate(
         elevation=np.where(ok, e, predicted.elevation),
         visible=ok,
     )
+
+
+def _least_cost_assignment(cost: np.ndarray) -> np.ndarray:
+    """For each cost matrix ``cost[i]`` (slot, detection), the detection of each slot.
+
+    Shape (n, m, m) in, (n, m) out: ``choice[i, s]`` is the detection of slot
+    ``s`` in an assignment of least total cost. Up to :data:`ENUMERATED_CUPS`
+    cups every assignment is scored (ties go to the first in lexicographic
+    order); beyond, :func:`scipy.optimize.linear_sum_assignment`. The two agree
+    wherever the least cost is reached by one assignment only. Exact ties
+    between assignments come, for noisy detections, from detections moved
+    among slots whose costs are all capped at the gate: :func:`associate`
+    marks those slots not visible whichever assignment it takes, so its frame
+    is the same (``tests/test_sensors.py`` checks both against SciPy's).
+    """
+    n, m, _ = cost.shape
+    perms = _PERMUTATIONS.get(m)
+    if perms is not None:
+        # totals[i, p]: the cost of assignment p, slot s <- detection perms[p, s]
+        totals = cost[:, np.arange(m), perms].sum(axis=-1)
+        return perms[np.argmin(totals, axis=-1)]
+    from scipy.optimize import linear_sum_assignment
+
+    choice = np.empty((n, m), dtype=np.intp)
+    for i, c in enumerate(cost):
+        rows, cols = linear_sum_assignment(c)
+        choice[i, rows] = cols
+    return choice
 
 
 def label_initial(detections: Detections, true_bearing: Any) -> LabelledObservation:
