@@ -747,3 +747,44 @@ def test_model_without_landmarks_has_empty_sensation():
     assert g_fun(np.zeros(6)).shape == (0, 1)
     xs, ys = model.simulate(np.zeros(6), np.full((4, 5), 0.1))
     assert xs.shape == (5, 6) and ys.shape == (5, 0)
+
+
+# ---------------- the NumPy paths of f and sinc equal the equations written once
+def test_numpy_f_equals_the_generic_equations_bit_for_bit():
+    from mentaltrack.dynamics.backends import NumpyOps
+    from mentaltrack.dynamics.model import _join, _split
+
+    model = RobotModel(landmarks=np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]))
+    rng = np.random.default_rng(7)
+
+    def generic(x, u):
+        batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x, u = np.broadcast_to(x, batch + (6,)), np.broadcast_to(u, batch + (5,))
+        return _join(model._next_components(NumpyOps, _split(x, 6, "x"), _split(u, 5, "u")), x)
+
+    for shape in [(), (1,), (5,), (3, 4), (400,)]:
+        x = rng.normal(size=shape + (6,)) * 2.0  # beyond the pan and tilt limits too
+        u = rng.normal(size=shape + (5,)) * 2.0  # beyond the rate limits too
+        u[..., 1] *= (rng.random(shape) < 0.5) * rng.choice([1.0, 1e-3], shape)  # omega 0, small
+        got, want = model.f(x, u), generic(x, u)
+        assert got.shape == want.shape and got.dtype == want.dtype
+        assert np.array_equal(got, want)
+    x, u = rng.normal(size=6), rng.normal(size=(4, 5))  # one state, a batch of inputs
+    assert np.array_equal(model.f(x, u), generic(x, u))
+
+
+def test_numpy_sinc_branches_equal_the_blended_formula():
+    from mentaltrack.dynamics.backends import NumpyOps, _sinc_series
+
+    def blended(a):
+        a = np.asarray(a, dtype=float)
+        small = np.abs(a) < 1e-2
+        safe = np.where(small, 1.0, a)
+        return np.where(small, _sinc_series(a), np.sin(safe) / safe)
+
+    rng = np.random.default_rng(8)
+    for a in [0.0, 1e-3, 0.5, np.zeros(3), rng.normal(size=7) * 0.01, rng.normal(size=(3, 4)),
+              np.array(2.0), np.array([0.0, 0.7])]:
+        got, want = NumpyOps.sinc(a), blended(a)
+        assert type(got) is type(want) and got.shape == want.shape
+        assert np.array_equal(got, want)

@@ -74,6 +74,10 @@ class NumpyOps:
         """
         a = np.asarray(a, dtype=float)
         small = np.abs(a) < SINC_SERIES_BELOW
+        if small.all():  # the two branches below, without the one not taken
+            return np.asarray(_sinc_series(a))
+        if not small.any():
+            return np.asarray(np.sin(a) / a)
         safe = np.where(small, 1.0, a)
         return np.where(small, _sinc_series(a), np.sin(safe) / safe)
 

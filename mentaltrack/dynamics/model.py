@@ -320,9 +320,34 @@ class RobotModel:
         if isinstance(ops, NumpyOps):
             x = check_array("x", x, last=(N_STATES,))
             u = check_array("u", u, last=(N_INPUTS,))
-            check_batch({}, x=x, u=u)
+            return self._next_numpy(x, u, check_batch({}, x=x, u=u))
         xs, us = _split(x, N_STATES, "x"), _split(u, N_INPUTS, "u")
         return _join(self._next_components(ops, xs, us), x)
+
+    def _next_numpy(self, x: np.ndarray, u: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
+        """:meth:`f` on checked float64 NumPy arrays of batch shape ``batch``.
+
+        The equations of :meth:`_next_components`, with the clips and the
+        joints' integration done on the stacked components at once: every
+        element goes through the same floating-point operations, so the result
+        is the same bit for bit (the sines and cosines see the same arrays).
+        """
+        p = self.params
+        dt = p.dt
+        lim = p.rate_limits
+        uc = np.clip(u, -lim, lim)
+        v, w = uc[..., V], uc[..., OMEGA]
+        a = 0.5 * dt * w
+        chord = v * dt * NumpyOps.sinc(a)
+        heading = x[..., THETA] + a
+        out = np.empty(batch + (N_STATES,))
+        out[..., PX] = x[..., PX] + chord * np.cos(heading)
+        out[..., PY] = x[..., PY] + chord * np.sin(heading)
+        out[..., THETA] = x[..., THETA] + w * dt
+        jl = p.joint_limits  # rows turret, pan, tilt: the states and rates in that order
+        out[..., TURRET:] = np.clip(x[..., TURRET:] + uc[..., TURRET_RATE:] * dt,
+                                    jl[:, 0], jl[:, 1])
+        return out
 
     def g(self, x: Any) -> Any:
         """Sensation ``y[n] = g(x[n])``: bearing, range and elevation of every landmark.
@@ -772,4 +797,6 @@ def _join(parts: list[Any], like: Any) -> Any:
         return torch.stack(torch.broadcast_tensors(*parts), dim=-1)
     if not parts:
         return np.zeros(np.shape(like)[:-1] + (0,))
+    if len({np.shape(p) for p in parts}) == 1:  # the common case: nothing to broadcast
+        return np.stack(parts, axis=-1)
     return np.stack(np.broadcast_arrays(*parts), axis=-1)
