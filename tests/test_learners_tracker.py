@@ -145,3 +145,18 @@ def test_importing_the_learners_and_the_tracker_does_not_import_torch():
             "sys.exit(1 if 'torch' in sys.modules else 0)")
     done = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parents[1])
     assert done.returncode == 0
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_the_pairs_unchecked_paths_equal_the_checked_ones_bit_for_bit(pairs, k):
+    pair = pairs[k]
+    rng = np.random.default_rng(40 + k)
+    for lead in [(), (1,), (7,)]:
+        y = rng.uniform(-1.5, 1.5, lead + (3,))
+        u = rng.uniform(-0.4, 0.4, lead + (2,))
+        v = rng.uniform(-2.0, 2.0, lead)
+        np.testing.assert_array_equal(pair._command(y, u), pair.command(y, u))
+        want = pair.predict_bearings(y, u, v)
+        np.testing.assert_array_equal(pair._predict_bearings(y, u, v), want)
+        if lead == ():  # the tracker passes its command as a float
+            np.testing.assert_array_equal(pair._predict_bearings(y, u, float(v)), want)

@@ -126,7 +126,10 @@ class LearnedPair:
         """
         y = check_array("y_prev", y_prev, last=(self.n_cups,))
         u = check_array("u_m", u_m, last=(2,))
-        y, u = _broadcast_rows(y, u)
+        return self._command(*_broadcast_rows(y, u))
+
+    def _command(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`command` of checked float64 arrays of one batch shape, (..., m) and (..., 2)."""
         o = self.spec.inverse_layout.evaluate(
             self.inverse_weights, self._inputs(y, u), self.spec.activation
         )[..., 0]
@@ -154,8 +157,13 @@ class LearnedPair:
         u = check_array("u_m", u_m, last=(2,))
         v = check_array("u_v", u_v)
         y, u = _broadcast_rows(y, u)
-        lead = y.shape[:-1]
-        v = np.broadcast_to(v, lead)
+        return self._predict_bearings(y, u, np.broadcast_to(v, y.shape[:-1]))
+
+    def _predict_bearings(self, y: np.ndarray, u: np.ndarray, v: Any) -> np.ndarray:
+        """:meth:`predict_bearings` of checked float64 arrays of one batch shape.
+
+        ``y`` (..., m), ``u`` (..., 2) and ``v`` (...), a float for one row.
+        """
         sc = self.scaling
         x = np.concatenate([self._inputs(y, u), ((v - sc.input_offset[-1])
                                                  / sc.input_scale[-1])[..., None]], axis=-1)

@@ -223,9 +223,10 @@ class LearnedTracker:
             n_visible = int(obs.visible.sum())
         order = self._order(state.target)
         y_net = y[order]
-        raw = float(self.pair.command(y_net, u_m))
+        # y_net (m,) and u_m (2,) are float64 arrays checked above: the pair's unchecked paths
+        raw = float(self.pair._command(y_net, u_m))
         u_v = float(np.clip(raw, -self._u_max, self._u_max))
-        pred = self.pair.predict_bearings(y_net, u_m, u_v)
+        pred = self.pair._predict_bearings(y_net, u_m, u_v)
         belief = np.empty(m)
         belief[order] = pred
         belief = frozen_array(wrap_angle(belief))
