@@ -166,8 +166,9 @@ def associate(
         far = (pr > 0) & (np.abs(detections.range[..., None, :] - pr) > range_gate)
         err2 = np.where(far, np.inf, err2)
     cost = np.where(detections.valid[..., None, :], np.minimum(err2, gate * gate), gate * gate)
-    choice = _least_cost_assignment(cost.reshape(-1, m, m)).reshape(pb.shape)
-    take = lambda a: np.take_along_axis(a, choice, axis=-1)  # noqa: E731
+    choice = _least_cost_assignment(cost.reshape(-1, m, m))  # (frames, m)
+    frames = np.arange(choice.shape[0])[:, None]
+    take = lambda a: a.reshape(-1, m)[frames, choice].reshape(pb.shape)  # noqa: E731
     b, r, e, ok = (take(a) for a in (detections.bearing, detections.range,
                                      detections.elevation, detections.valid))
     ok = ok & (wrap_angle(b - pb) ** 2 < gate * gate)
