@@ -681,3 +681,16 @@ def test_learned_training_entries_are_checked_before_any_work(tmp_path, training
         run_experiment(small(trackers=("ekf", "learned"), training=training,
                              learning=learning), out)
     assert not out.exists()
+
+
+def test_a_learner_trains_in_one_batch_while_trips_fill_the_other_workers():
+    # a vectorised batch costs little more than one run: with trips of a tracker that does
+    # not learn to fill the other worker, the learner is not split; alone, it is
+    TRAIN_CALLS.clear()
+    run_experiment(small(runs=8, trackers=("gain", "still"), stages=(1,)), specs=SPECS,
+                   n_jobs=2, backend="threading")
+    assert [runs for _, runs, _ in TRAIN_CALLS] == [tuple(range(8))]
+    TRAIN_CALLS.clear()
+    run_experiment(small(runs=8, trackers=("gain",), stages=(1,)), specs=SPECS, n_jobs=2,
+                   backend="threading")
+    assert sorted(runs for _, runs, _ in TRAIN_CALLS) == [(0, 2, 4, 6), (1, 3, 5, 7)]

@@ -635,15 +635,16 @@ def run_experiment(
 
     Notes
     -----
-    Jobs: each learning tracker is trained in as many batches of runs as
-    there are jobs, but not in batches of fewer than 4 runs (a vectorised
-    batch costs little more than one run) nor of more than 16 (a batch's
-    memory stays bounded); each batch runs the whole curriculum and then its
-    test trips. The trips of a tracker that does not learn are one job per
-    stage and batch of at most 8 runs (:func:`evaluate_runs`), dispatched
-    after the trainings: every core trains first, then every core tests
-    (keeping a core for the tests while another trains all the runs leaves
-    it idle whenever the training takes longer than the tests). Records are
+    Jobs: a vectorised training batch costs little more than one run, so
+    each learning tracker is trained in as few batches of at most 16 runs (a
+    batch's memory stays bounded) as can be when trackers that do not learn
+    are in the sweep too; with learners alone, in as many batches as there
+    are jobs, but not in batches of fewer than 4 runs. Each batch runs the
+    whole curriculum and then its test trips. The trips of a tracker that
+    does not learn are one job per stage and batch of at most 8 runs
+    (:func:`evaluate_runs`), dispatched after the trainings: the trainings
+    start first, and the trips fill the other workers and then every worker
+    as the trainings end. Records are
     written by the calling process as results arrive, so an interrupted call
     keeps every finished run. Trained models are kept too (as arrays plus
     JSON, by the spec's :class:`~mentaltrack.tasks.store.ModelCodec`, in
@@ -697,6 +698,11 @@ def _sweep(
             width = max(1, int(joblib.effective_n_jobs(jobs_n)))
             tasks, trips = [], []  # training batches first: they take longest
             training: list[str] = []  # one entry per training batch still running
+            # a training batch costs little more than one run (the defaults' learned
+            # tracker: 10 runs 3.3 s, 5 runs 2.8 s): while trips of trackers that do not
+            # learn can fill the other workers, each learner trains in as few batches as
+            # it can; only a sweep of learners alone spreads them over the workers
+            fill = any(available[n].train is None for n, _, _ in missing)
             for name in config.trackers:
                 spec = available[name]
                 mine = [(k, r) for (n, k, r) in missing if n == name]
@@ -709,7 +715,7 @@ def _sweep(
                                                                      caller))
                 else:
                     runs = sorted({r for _, r in mine})
-                    for chunk in _chunks(runs, width):
+                    for chunk in _chunks(runs, 1 if fill else width):
                         want = tuple((k, r) for k, r in mine if r in chunk)
                         keys = sorted({(s, r) for k, r in want for s in _trained_stages(config, k)})
                         cached = ({} if store is None else
