@@ -288,9 +288,9 @@ class RobotModel:
         gaze = x[THETA] + x[TURRET] + x[PAN]
         hz = self.landmark_height - self.params.camera_height
         bearings, ranges, elevations = [], [], []
-        for lx, ly in self.landmarks:
-            dx = float(lx) - x[PX]
-            dy = float(ly) - x[PY]
+        for lx, ly in self.landmarks.tolist():
+            dx = lx - x[PX]
+            dy = ly - x[PY]
             err = gaze - ops.atan2(dy, dx)
             bearings.append(ops.atan2(ops.sin(err), ops.cos(err)))
             if not bearings_only:

@@ -467,8 +467,10 @@ choice_steps
                 kind, text = problem
                 raise kind(f"tracker {names[i]!r}{where(i)} at step {n} of the trip (from "
                            f"location {n // steps}): {text}")
-        u = np.stack([np.concatenate([mv.executed, np.asarray(out.joint_rates, dtype=float),
-                                      [0.0]]) for mv, out in zip(moves, outs, strict=True)])
+        u = np.zeros((runs, 5))  # row i: run i's (v, omega, turret rate, pan rate, 0)
+        for i, (mv, out) in enumerate(zip(moves, outs, strict=True)):
+            u[i, :2] = mv.executed
+            u[i, 2:4] = out.joint_rates
         x = model.f(x, u)
         if see[n]:
             for i, (out, rng) in enumerate(zip(outs, rngs, strict=True)):
