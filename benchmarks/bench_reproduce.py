@@ -24,7 +24,74 @@ Prints each wall time, its ratio to the target and the speed-ups. Usage::
 ``--profile`` also prints the top lines of a cProfile of the defaults with
 ``--jobs 1`` in this process (cumulative time).
 
-Where the time went (profile and timeline, 2 shared cores, load 1-3 from other
+Issue 14, item 1 (the defaults in 5 s, ``--quick`` in 2 s): not met. Same
+sitting, the branch point (main at cfd7ee3) then this work, load average at
+the start of each as printed (another engineer's mypy and pytest shared the
+2 cores throughout; ``vmstat`` showed both busy with none of this work
+running, so wall times wander by a factor 2 between minutes):
+
+- ``bench_reproduce.py``, load 2.18 then 1.75: defaults 7.73 -> 7.46 s,
+  ``--jobs 1`` 11.85 -> 10.76 s, models kept 6.52 -> 7.59 s, all runs kept
+  2.27 -> 2.44 s, ``--quick`` 6.11 -> 5.58 s, ``--quick`` models kept
+  3.48 -> 4.19 s;
+- the defaults, the two alternated three times (load 5.1-7.1): wall 30.3,
+  26.5, 23.2 s -> 18.3, 18.0, 19.2 s; CPU (user + sys, workers included)
+  21.0, 18.2, 17.2 s -> 12.1, 12.0, 13.4 s; ``--quick`` (load 5.1): wall
+  7.9, 5.9, 5.9 s -> 5.3, 5.4, 5.5 s, CPU 7.3, 5.4, 5.3 s -> 4.8, 4.8, 5.1 s.
+
+  The models-kept and all-kept rows went the wrong way within that noise
+  (neither path changed but for the sweep's order and the faster trips).
+- ``--profile`` (cProfile of the defaults with ``--jobs 1``, load 5, 18.1 s
+  inflated): trips 10.9 s (``EKFTracker.step`` 9 000 calls 4.55 s, of it
+  filterpy's import 1.75 s; ``MPCTracker.step`` 9 000 calls 3.57 s, of it
+  ``GazeMPC.command`` 2.15 s), training ``online._advance`` 3.54 s (one batch
+  of 10 runs), ``write_figures`` 2.27 s (``savefig`` 1.2 s), ``check_array``
+  321 000 calls 1.43 s; ``scipy.optimize`` is no longer imported.
+
+What changed, all with the outputs identical (records, models, choices.csv,
+the four PNGs, summary.json but its ``seconds``, for the defaults,
+``--quick`` and ``--learning scripted``):
+
+- ``associate`` scores the 3! (up to 4! = 24) assignments in one NumPy
+  reduction instead of importing ``scipy.optimize`` (0.4 s in every process
+  that labels a first frame or trains) for ``linear_sum_assignment``; SciPy
+  beyond 4 cups. It takes the matched detections by one fancy index (it
+  called ``take_along_axis`` four times a frame).
+- ``RobotModel.f`` on NumPy works on whole arrays (72 -> 32 us for one
+  state; 15 300 calls), ``sinc`` computes only the branch every argument
+  takes, ``_join`` stacks without broadcasting equal shapes.
+- ``LearnedTracker.step`` calls the pair's unchecked paths on the arrays it
+  has checked (a learned trip of 5 runs at stage 3: 0.43 -> 0.18 s).
+- the sweep trains a learner in one batch when trips of trackers that do not
+  learn can fill the other worker: 10 runs cost 3.3 s in one batch, 5.6 s in
+  two of 5, and the EKF's stage-3 trips then import filterpy in one worker,
+  not both (timeline, load 1.5: the training ends at 4.3 s while the other
+  worker steps the EKF's 30 trips, both share the MPC's, the sweep ends at
+  6.1 s).
+- the trips write the robots' inputs in place.
+
+What remains (the timeline of this work's defaults, load 1.5, 7.5 s in
+all): 0.54 s to the first job (interpreter, numpy, mentaltrack, the pool's
+workers); the learned tracker's job 3.8 s (its training about 3.3 s: ~1 800
+steps of the online loop on a vectorised batch, each a few dozen small NumPy
+calls -- association, the stop rules' book-keeping, the two networks' passes
+-- then its 30 trips); the EKF's trips 3.8 s (stages 1-2 1.0 s; stage 3 2.8 s,
+of it filterpy's import about 0.9 s -- ``filterpy.kalman`` imports
+``filterpy.stats``, which imports ``scipy.stats`` -- and a fresh filterpy
+filter, ``Fu``, ``Fx`` and ``fx`` at every step); the MPC's 3.0 s (about 250
+us a step: the condensed QP, the warm-start and solution objects, ``f`` and
+the bearings); the still tracker's 0.4 s; then 1.4 s after the sweep for the
+summary and the figures (four PNGs with constrained layout, 0.8-0.95 s, and
+matplotlib's import 0.3 s; their bytes are part of the output, so their
+rendering was left alone). So 0.54 + 11.0 / 2 + 1.4 = 7.4 s: the work in the
+pool must shrink by about 5 s of CPU for 5 s. ``--quick`` runs in one process:
+start-up 0.4 s, filterpy 0.65 s, figures and matplotlib 1.2 s are 2.25 s
+before any training or trip. Meeting 5 s and 2 s needs the EKF's predictions
+without filterpy's import (its ``predict`` is ``x = fx(x)``, ``P = F P F^T +
+Q``), an online loop at half its cost per step, and the same figures drawn
+for less -- changes of design, not of speed alone.
+
+Where the time went before (profile and timeline, 2 shared cores, load 1-3 from other
 work; main's learning loop, before issue 9's online loop):
 
 - before this round's work (main at the branch point): defaults 17.4 s wall,
