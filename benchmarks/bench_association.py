@@ -5,7 +5,10 @@ interleaved: ``m`` detections (noisy, shuffled) to match to ``m`` predicted
 bearings, with the bearing gate and the range gate of a test trip. The
 baseline is the first version of :func:`mentaltrack.sensors.associate`: all
 ``m!`` assignments scored in one vectorised NumPy expression (kept here as the
-baseline); the library now solves an optimal linear assignment
+baseline); the library now scores every assignment itself up to
+``ENUMERATED_CUPS = 4`` cups (so ``m = 3, 4`` time two enumerations: the
+library's saves importing ``scipy.optimize``, 0.4 s a process) and beyond
+solves an optimal linear assignment
 (:func:`scipy.optimize.linear_sum_assignment`, polynomial in ``m``). Before
 timing, both are checked to give the same output.
 
