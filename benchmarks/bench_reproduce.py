@@ -39,6 +39,13 @@ running, so wall times wander by a factor 2 between minutes):
   21.0, 18.2, 17.2 s -> 12.1, 12.0, 13.4 s; ``--quick`` (load 5.1): wall
   7.9, 5.9, 5.9 s -> 5.3, 5.4, 5.5 s, CPU 7.3, 5.4, 5.3 s -> 4.8, 4.8, 5.1 s.
 
+- later, alternated four times more (load 2.5-5.0 and rising): wall 28.3,
+  21.9, 23.4, 30.7 s -> 19.3, 14.7, 20.7, 25.1 s; CPU 27.1, 21.2, 22.6,
+  29.8 s -> 18.6, 14.3, 19.8, 22.5 s. A ``bench_reproduce.py`` pair in
+  between (load 1.4 then 2.4, the other work starting again during the
+  second) gave the reverse, 11.4 -> 14.8 s for the defaults: one pair of
+  runs says nothing on this machine; the alternated ones, where each pair
+  shares its minute, always favour this work (wall ratio 0.68-0.84).
   The models-kept and all-kept rows went the wrong way within that noise
   (neither path changed but for the sweep's order and the faster trips).
 - ``--profile`` (cProfile of the defaults with ``--jobs 1``, load 5, 18.1 s
