@@ -5,7 +5,10 @@ interleaved: ``m`` detections (noisy, shuffled) to match to ``m`` predicted
 bearings, with the bearing gate and the range gate of a test trip. The
 baseline is the first version of :func:`mentaltrack.sensors.associate`: all
 ``m!`` assignments scored in one vectorised NumPy expression (kept here as the
-baseline); the library now solves an optimal linear assignment
+baseline); the library now scores every assignment itself up to
+``ENUMERATED_CUPS = 4`` cups (so ``m = 3, 4`` time two enumerations: the
+library's saves importing ``scipy.optimize``, 0.4 s a process) and beyond
+solves an optimal linear assignment
 (:func:`scipy.optimize.linear_sum_assignment`, polynomial in ``m``). Before
 timing, both are checked to give the same output.
 
@@ -76,11 +79,11 @@ def main() -> None:
         number = max(1, args.number // math.factorial(max(m - 4, 1)))
         ours, base = [], []
         for _ in range(args.repeat):  # interleaved rounds
-            ours.append(timeit.timeit(lambda: associate(det, pred, gate=gate,
-                                                        range_gate=range_gate),
-                                      number=number) / number)
-            base.append(timeit.timeit(lambda: by_enumeration(det, pred, gate, range_gate),
-                                      number=number) / number)
+            ours.append(timeit.timeit(lambda det=det, pred=pred: associate(
+                det, pred, gate=gate, range_gate=range_gate), number=number) / number)
+            base.append(timeit.timeit(
+                lambda det=det, pred=pred: by_enumeration(det, pred, gate, range_gate),
+                number=number) / number)
         o, b_ = min(ours), min(base)
         print(f"{m:>3} {o * 1e6:>9.1f} us {b_ * 1e6:>14.1f} us {o / b_:>7.2f}")
     print("ratio: solver / every assignment (best round of each); below 1 the solver is faster")

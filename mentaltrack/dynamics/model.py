@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -147,7 +148,9 @@ class RobotParams:
     camera_height: float = 0.9
 
     def __post_init__(self) -> None:
-        for name in ("dt", "v_max", "omega_max", "turret_rate_max", "pan_rate_max", "tilt_rate_max"):
+        for name in (
+            "dt", "v_max", "omega_max", "turret_rate_max", "pan_rate_max", "tilt_rate_max"
+        ):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         for name in ("turret_limits", "pan_limits", "tilt_limits"):
             object.__setattr__(self, name, _limits(name, getattr(self, name)))
@@ -159,7 +162,8 @@ class RobotParams:
     def rate_limits(self) -> np.ndarray:
         """Input magnitude limits, shape (5,), in the order of :data:`INPUT_NAMES`."""
         return np.array(
-            [self.v_max, self.omega_max, self.turret_rate_max, self.pan_rate_max, self.tilt_rate_max]
+            [self.v_max, self.omega_max, self.turret_rate_max, self.pan_rate_max,
+             self.tilt_rate_max]
         )
 
     @property
@@ -167,7 +171,7 @@ class RobotParams:
         """Joint angle limits, shape (3, 2): rows turret, pan, tilt; columns low, high."""
         return np.array([self.turret_limits, self.pan_limits, self.tilt_limits])
 
-    def replace(self, **changes: Any) -> "RobotParams":
+    def replace(self, **changes: Any) -> RobotParams:
         """Return a copy with some fields changed (validated again)."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         unknown = set(changes) - set(values)
@@ -288,9 +292,9 @@ class RobotModel:
         gaze = x[THETA] + x[TURRET] + x[PAN]
         hz = self.landmark_height - self.params.camera_height
         bearings, ranges, elevations = [], [], []
-        for lx, ly in self.landmarks:
-            dx = float(lx) - x[PX]
-            dy = float(ly) - x[PY]
+        for lx, ly in self.landmarks.tolist():
+            dx = lx - x[PX]
+            dy = ly - x[PY]
             err = gaze - ops.atan2(dy, dx)
             bearings.append(ops.atan2(ops.sin(err), ops.cos(err)))
             if not bearings_only:
@@ -320,9 +324,34 @@ class RobotModel:
         if isinstance(ops, NumpyOps):
             x = check_array("x", x, last=(N_STATES,))
             u = check_array("u", u, last=(N_INPUTS,))
-            check_batch({}, x=x, u=u)
+            return self._next_numpy(x, u, check_batch({}, x=x, u=u))
         xs, us = _split(x, N_STATES, "x"), _split(u, N_INPUTS, "u")
         return _join(self._next_components(ops, xs, us), x)
+
+    def _next_numpy(self, x: np.ndarray, u: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
+        """:meth:`f` on checked float64 NumPy arrays of batch shape ``batch``.
+
+        The equations of :meth:`_next_components`, with the clips and the
+        joints' integration done on the stacked components at once: every
+        element goes through the same floating-point operations, so the result
+        is the same bit for bit (the sines and cosines see the same arrays).
+        """
+        p = self.params
+        dt = p.dt
+        lim = p.rate_limits
+        uc = np.clip(u, -lim, lim)
+        v, w = uc[..., V], uc[..., OMEGA]
+        a = 0.5 * dt * w
+        chord = v * dt * NumpyOps.sinc(a)
+        heading = x[..., THETA] + a
+        out = np.empty(batch + (N_STATES,))
+        out[..., PX] = x[..., PX] + chord * np.cos(heading)
+        out[..., PY] = x[..., PY] + chord * np.sin(heading)
+        out[..., THETA] = x[..., THETA] + w * dt
+        jl = p.joint_limits  # rows turret, pan, tilt: the states and rates in that order
+        out[..., TURRET:] = np.clip(x[..., TURRET:] + uc[..., TURRET_RATE:] * dt,
+                                    jl[:, 0], jl[:, 1])
+        return out
 
     def g(self, x: Any) -> Any:
         """Sensation ``y[n] = g(x[n])``: bearing, range and elevation of every landmark.
@@ -669,7 +698,7 @@ class RobotModel:
             params=_iosystem_params(base),
         )
 
-    def simulate(self, x0: Any, inputs: Any) -> "tuple[np.ndarray, np.ndarray]":
+    def simulate(self, x0: Any, inputs: Any) -> tuple[np.ndarray, np.ndarray]:
         """Simulate ``x[n+1] = f(x[n], u[n])`` from ``x0`` (NumPy).
 
         Parameters
@@ -772,4 +801,6 @@ def _join(parts: list[Any], like: Any) -> Any:
         return torch.stack(torch.broadcast_tensors(*parts), dim=-1)
     if not parts:
         return np.zeros(np.shape(like)[:-1] + (0,))
+    if len({np.shape(p) for p in parts}) == 1:  # the common case: nothing to broadcast
+        return np.stack(parts, axis=-1)
     return np.stack(np.broadcast_arrays(*parts), axis=-1)

@@ -20,8 +20,8 @@ learnt to track it visually. The networks are a
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -114,9 +114,12 @@ class LearnedTracker:
     """
 
     pair: LearnedPair
-    abilities: Abilities | None = None
-    params: RobotParams | None = None
+    # None (the default) is resolved by __post_init__: once built, never None
+    abilities: Abilities = None  # type: ignore[assignment]
+    params: RobotParams = None  # type: ignore[assignment]
     name: str = "learned"
+    if TYPE_CHECKING:  # set by __post_init__ (not a dataclass field)
+        _u_max: float = field(init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.pair, LearnedPair):
@@ -223,9 +226,10 @@ class LearnedTracker:
             n_visible = int(obs.visible.sum())
         order = self._order(state.target)
         y_net = y[order]
-        raw = float(self.pair.command(y_net, u_m))
+        # y_net (m,) and u_m (2,) are float64 arrays checked above: the pair's unchecked paths
+        raw = float(self.pair._command(y_net, u_m))
         u_v = float(np.clip(raw, -self._u_max, self._u_max))
-        pred = self.pair.predict_bearings(y_net, u_m, u_v)
+        pred = self.pair._predict_bearings(y_net, u_m, u_v)
         belief = np.empty(m)
         belief[order] = pred
         belief = frozen_array(wrap_angle(belief))
