@@ -383,15 +383,3 @@ def test_elman_model_checks_its_parts():
     with pytest.raises(ValueError, match="visible"):
         net.step(net.initial_hidden(), np.zeros(3), np.ones(3), np.zeros(2), 0.0)
 
-
-def test_sequences_run_is_the_run_alone_and_refuses_a_run_out_of_range():
-    seq = _sequences(3, runs=3, rows=40, link_every=20)
-    one = seq.run(2)
-    assert one.n_runs == 1
-    for name in ("bearing", "visible", "efference_copy", "gaze_rate"):
-        np.testing.assert_array_equal(getattr(one, name)[0], getattr(seq, name)[2])
-    np.testing.assert_array_equal(one.link, seq.link)
-    with pytest.raises(ValueError, match="index"):
-        seq.run(3)
-    with pytest.raises(ValueError, match="index"):
-        seq.run(-1)

@@ -55,6 +55,7 @@ from mentaltrack.learners.networks import ACTIVATIONS, Scaling, _activate
 from mentaltrack.learners.rollout import (
     _clipped,
     _Hyperparameters,
+    _runwise_matmul,
     check_schedule,
     learning_rate,
 )
@@ -632,30 +633,43 @@ class ElmanTeacher(_Hyperparameters):
         gens = [np.random.Generator(np.random.PCG64(derived_seed(s, _WINDOW_STREAM)))
                 for s in ss]
         t0 = time.perf_counter()
-        blocks = -(-len(lengths) // h["record_every"])
-        curve = np.zeros((r, blocks))
-        final = np.array(theta, dtype=np.float64)
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
-        bar = None
-        if self.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=r * len(lengths), desc="Elman training", unit="step", leave=False)
         try:
-            # One run at a time: a batched matrix product of PyTorch's CPU backend
-            # (MKL) rounds a run's result differently with other runs beside it (and
-            # with the operands' memory alignment), so each run is trained alone, in
-            # tensors PyTorch allocates, and gets exactly its weights alone.
-            for i in range(r):
-                final[i], curve[i] = _fit_elman_run(spec, scaling, sequences.run(i), final[i],
-                                                    lengths, starts, gens[i], h, bar)
-        finally:
-            torch.set_num_threads(threads)
+            theta = np.array(theta, dtype=np.float64)
+            opt = _fused.Adam(theta.shape, np.float64, (0.9, 0.999), 1e-8)
+            blocks = -(-len(lengths) // h["record_every"])
+            curve, counts = np.zeros((r, blocks)), np.zeros(blocks)
+            bar = None
+            if self.progress:
+                from tqdm.auto import tqdm
+
+                bar = tqdm(total=len(lengths), desc="Elman training", unit="step", leave=False)
+            v_lo, v_hi = h["vision"]
+            for step, length in enumerate(lengths.tolist()):
+                ok = starts[length]
+                pick = np.stack([ok[g.integers(0, ok.size, h["batch_size"])] for g in gens])
+                see = np.stack([g.integers(v_lo, v_hi + 1, h["batch_size"]) for g in gens])
+                windows = sequences.windows(pick, length)
+                w = torch.from_numpy(theta).requires_grad_()
+                loss = _window_loss(spec, scaling, w, windows, see)
+                (loss / float(np.mean(scaling.output_scale)) ** 2).sum().backward()
+                if w.grad is None:
+                    raise RuntimeError("Elman training: backward() gave the weights no gradient")
+                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step,
+                           learning_rate(h["lr"], h["lr_schedule"], step, len(lengths)))
+                curve[:, step // h["record_every"]] += loss.detach().numpy()
+                counts[step // h["record_every"]] += 1
+                if bar is not None:
+                    bar.update(1)
             if bar is not None:
                 bar.close()
+            final = theta
+        finally:
+            torch.set_num_threads(threads)
         if not np.isfinite(final).all():
             raise FloatingPointError("Elman training gave non-finite weights; lower lr")
+        curve /= counts
         self.networks_ = tuple(ElmanNetwork(spec, final[i], scaling) for i in range(r))
         blocks_at = np.arange(0, len(lengths), h["record_every"])
         self.result_ = ElmanResult(curve, np.maximum.reduceat(lengths, blocks_at),
@@ -663,39 +677,6 @@ class ElmanTeacher(_Hyperparameters):
                                    h["record_every"], time.perf_counter() - t0)
         self.n_runs_ = r
         return self
-
-
-def _fit_elman_run(spec: ElmanSpec, scaling: Scaling, sequences: Sequences, theta0: np.ndarray,
-                   lengths: np.ndarray, starts: dict, gen: np.random.Generator, h: dict,
-                   bar: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Train one run's Elman network from ``theta0`` ``(P,)``: its weights ``(P,)`` and
-    curve ``(blocks,)`` (rad², the mean per block of ``record_every`` steps)."""
-    import torch
-
-    theta = np.array(theta0, dtype=np.float64)[None].copy()
-    opt = _fused.Adam(theta.shape, np.float64, (0.9, 0.999), 1e-8)
-    blocks = -(-len(lengths) // h["record_every"])
-    curve, counts = np.zeros(blocks), np.zeros(blocks)
-    v_lo, v_hi = h["vision"]
-    unit2 = float(np.mean(scaling.output_scale)) ** 2
-    for step, length in enumerate(lengths.tolist()):
-        ok = starts[length]
-        pick = ok[gen.integers(0, ok.size, h["batch_size"])][None]
-        see = gen.integers(v_lo, v_hi + 1, h["batch_size"])[None]
-        windows = sequences.windows(pick, length)
-        w = torch.tensor(theta, requires_grad=True)
-        loss = _window_loss(spec, scaling, w, windows, see)
-        (loss / unit2).sum().backward()
-        grad = w.grad
-        if grad is None:
-            raise RuntimeError("Elman training: the loss has no gradient in the weights")
-        opt.update(theta, _clipped(grad.numpy(), h["max_grad_norm"]), step,
-                   learning_rate(h["lr"], h["lr_schedule"], step, len(lengths)))
-        curve[step // h["record_every"]] += float(loss.detach().numpy()[0])
-        counts[step // h["record_every"]] += 1
-        if bar is not None:
-            bar.update(1)
-    return theta[0], curve / counts
 
 
 def _window_loss(spec: ElmanSpec, scaling: Scaling, weights: Any, windows: dict,
@@ -719,17 +700,17 @@ def _window_loss(spec: ElmanSpec, scaling: Scaling, weights: Any, windows: dict,
     w_x, w_h, w_o = spec.views(weights)
     n, hid = spec.n_in, spec.hidden
     act = torch.tanh if spec.activation == "tanh" else torch.sigmoid
-    drive = torch.baddbmm(w_x[:, n : n + 1], x.reshape(r, b * length, n),
-                          w_x[:, :n]).reshape(r, b, length, hid)
+    drive = (w_x[:, n : n + 1] + _runwise_matmul(x.reshape(r, b * length, n),
+                                                w_x[:, :n])).reshape(r, b, length, hid)
     hs = []
     state = torch.zeros(r, b, hid, dtype=dt)
     for d_k in drive.unbind(dim=2):  # the recurrence: context units copied back each step
-        state = act(torch.baddbmm(d_k, state, w_h))
+        state = act(d_k + _runwise_matmul(state, w_h))
         hs.append(state)
     hidden = torch.stack(hs, dim=2).reshape(r, b * length, hid)
-    o = torch.baddbmm(w_o[:, -1:], hidden, w_o[:, :hid])
+    o = w_o[:, -1:] + _runwise_matmul(hidden, w_o[:, :hid])
     if spec.shortcut:
-        o = o + torch.bmm(x.reshape(r, b * length, n), w_o[:, hid : hid + n])
+        o = o + _runwise_matmul(x.reshape(r, b * length, n), w_o[:, hid : hid + n])
     off = torch.tensor(scaling.output_offset, dtype=dt)
     sc = torch.tensor(scaling.output_scale, dtype=dt)
     pred = (off + sc * o).reshape(r, b, length, -1)

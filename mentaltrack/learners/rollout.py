@@ -116,6 +116,34 @@ class RolloutResult:
 
 
 # ------------------------------------------------------------------ the network
+def _runwise_matmul(a: Any, b: Any) -> Any:
+    """Each run's matrix product, ``a[r] @ b[r]``, torch, differentiable.
+
+    Parameters
+    ----------
+    a : torch.Tensor
+        Shape (R, M, K).
+    b : torch.Tensor
+        Shape (R, K, N).
+
+    Returns
+    -------
+    torch.Tensor
+        Shape (R, M, N).
+
+    Notes
+    -----
+    The product is an elementwise product summed over ``K``, not
+    :func:`torch.bmm`: on the CPU PyTorch's batched product (MKL) rounds a
+    run's result differently with other runs beside it, and with another
+    memory alignment of its operands, so a run trained in a batch would not
+    get its weights alone, bit for bit. The sum over ``K`` is the same
+    reduction whatever the number of runs, in the forward pass and in the
+    gradients.
+    """
+    return (a[..., :, :, None] * b[..., None, :, :]).sum(dim=-2)
+
+
 def _torch_scaling(pairs: Sequence[LearnedPair], dtype: Any) -> dict:
     """The runs' scalings as tensors (R, 1, k), for the batched network."""
     import torch
@@ -146,11 +174,11 @@ def _forward(pairs: Sequence[LearnedPair], weights: Any, sc: dict, y: Any, u_m: 
     w1 = weights[:, : lay.n_first].reshape(r, n + 1, h)
     wo = weights[:, lay.n_first :].reshape(r, lay.n_rows_out, lay.n_out)
     x = (torch.cat([y, u_m, u_v[..., None]], dim=-1) - sc["input_offset"]) / sc["input_scale"]
-    a = torch.baddbmm(w1[:, n : n + 1], x, w1[:, :n])
+    a = w1[:, n : n + 1] + _runwise_matmul(x, w1[:, :n])
     a = torch.tanh(a) if spec.activation == "tanh" else torch.sigmoid(a)
-    o = torch.baddbmm(wo[:, -1:], a, wo[:, :h])
+    o = wo[:, -1:] + _runwise_matmul(a, wo[:, :h])
     if lay.shortcut:
-        o = o + torch.bmm(x, wo[:, h : h + n])
+        o = o + _runwise_matmul(x, wo[:, h : h + n])
     base = y if spec.residual else 0.0
     return wrap_angle(base + sc["output_offset"] + sc["output_scale"] * o)
 
@@ -209,18 +237,18 @@ def rollout_loss(pairs: Sequence[LearnedPair], weights: Any, windows: dict) -> A
     # the commands do not depend on the rollout: their part of every step at once
     u = ((torch.cat([u_m, u_v[..., None]], dim=-1) - sc["input_offset"][:, :, None, m:])
          / sc["input_scale"][:, :, None, m:]).reshape(r, b * horizon, n - m)
-    drive = torch.baddbmm(w1[:, n : n + 1], u, w1[:, m:n]).reshape(r, b, horizon, h)
+    drive = (w1[:, n : n + 1] + _runwise_matmul(u, w1[:, m:n])).reshape(r, b, horizon, h)
     direct = wo[:, -1:, None].expand(r, b, horizon, m)
     if lay.shortcut:
-        direct = direct + torch.bmm(u, wo[:, h + m : h + n]).reshape(r, b, horizon, m)
+        direct = direct + _runwise_matmul(u, wo[:, h + m : h + n]).reshape(r, b, horizon, m)
     y_off, y_scale = sc["input_offset"][..., :m], sc["input_scale"][..., :m]
     y = y_seen[:, :, 0]
     predicted = []
     for d_k, c_k in zip(drive.unbind(2), direct.unbind(2), strict=True):
         x = (y - y_off) / y_scale  # F(y, u_m, u_v), as _forward computes it
-        o = torch.baddbmm(c_k, act(torch.baddbmm(d_k, x, w1[:, :m])), wo[:, :h])
+        o = c_k + _runwise_matmul(act(d_k + _runwise_matmul(x, w1[:, :m])), wo[:, :h])
         if lay.shortcut:
-            o = o + torch.bmm(x, wo[:, h : h + m])
+            o = o + _runwise_matmul(x, wo[:, h : h + m])
         y = wrap_angle((y if spec.residual else 0.0) + sc["output_offset"]
                        + sc["output_scale"] * o)
         predicted.append(y)
@@ -468,69 +496,53 @@ class RolloutTeacher(_Hyperparameters):
         gens = [np.random.Generator(np.random.PCG64(derived_seed(s, _WINDOW_STREAM)))
                 for s in ss]
         t0 = time.perf_counter()
-        n_blocks = -(-h["steps"] // h["record_every"])
-        curve = np.zeros((r, n_blocks))
-        first = np.zeros(r)
-        wf = np.zeros((r, pairs[0].forward_weights.size))
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
-        bar = None
-        if self.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=r * h["steps"], desc="rollout training", unit="step", leave=False)
         try:
-            # One run at a time: a batched matrix product of PyTorch's CPU backend
-            # (MKL) rounds a run's result differently with other runs beside it (and
-            # with the operands' memory alignment), so each run is trained alone, in
-            # tensors PyTorch allocates, and gets exactly its weights alone.
-            for i in range(r):
-                wf[i], curve[i], first[i] = self._fit_run(
-                    sequences.run(i), pairs[i], starts, gens[i], h, bar)
-        finally:
-            torch.set_num_threads(threads)
+            theta = np.stack([p.forward_weights for p in pairs]).astype(np.float64)
+            opt = _fused.Adam(theta.shape, np.float64, h["betas"], 1e-8)
+            # the loss in the networks' output units (mean output scale of each run)
+            unit2 = torch.tensor(np.stack([p.scaling.output_scale for p in pairs]).mean(-1) ** 2)
+            n_blocks = -(-h["steps"] // h["record_every"])
+            curve = np.zeros((r, n_blocks))
+            counts = np.zeros(n_blocks)
+            first = None
+            bar = None
+            if self.progress:
+                from tqdm.auto import tqdm
+
+                bar = tqdm(total=h["steps"], desc="rollout training", unit="step", leave=False)
+            for step in range(h["steps"]):
+                pick = np.stack([starts[g.integers(0, starts.size, h["batch_size"])]
+                                 for g in gens])
+                windows = sequences.windows(pick, h["horizon"])
+                w = torch.from_numpy(theta).requires_grad_()
+                loss = rollout_loss(pairs, w, windows)
+                (loss / unit2).sum().backward()
+                if w.grad is None:
+                    raise RuntimeError("rollout training: backward() gave the weights no gradient")
+                opt.update(theta, _clipped(w.grad.numpy(), h["max_grad_norm"]), step,
+                           learning_rate(h["lr"], h["lr_schedule"], step, h["steps"]))
+                rad2 = loss.detach().numpy()
+                if first is None:
+                    first = rad2.copy()
+                curve[:, step // h["record_every"]] += rad2
+                counts[step // h["record_every"]] += 1
+                if bar is not None:
+                    bar.update(1)
             if bar is not None:
                 bar.close()
+            wf = theta
+        finally:
+            torch.set_num_threads(threads)
         if not np.isfinite(wf).all():
             raise FloatingPointError("rollout training gave non-finite weights; lower lr")
+        curve /= counts
+        if first is None:
+            raise ValueError("rollout training took no step (steps must be >= 1)")
         self.pairs_ = tuple(p.with_weights(wf[i], p.inverse_weights) for i, p in enumerate(pairs))
         self.result_ = RolloutResult(curve, first, curve[:, -1].copy(), h["steps"],
                                      h["horizon"], h["record_every"],
                                      time.perf_counter() - t0)
         self.n_runs_ = r
         return self
-
-    @staticmethod
-    def _fit_run(sequences: Sequences, pair: LearnedPair, starts: np.ndarray,
-                 gen: np.random.Generator, h: dict, bar: Any
-                 ) -> tuple[np.ndarray, np.ndarray, float]:
-        """Train one run's forward model: its weights ``(P_f,)``, curve ``(blocks,)``
-        (rad², the mean per block of ``record_every`` steps) and first loss."""
-        import torch
-
-        theta = pair.forward_weights.astype(np.float64)[None].copy()
-        opt = _fused.Adam(theta.shape, np.float64, h["betas"], 1e-8)
-        # the loss in the networks' output units (the mean output scale)
-        unit2 = float(np.mean(pair.scaling.output_scale)) ** 2
-        n_blocks = -(-h["steps"] // h["record_every"])
-        curve, counts = np.zeros(n_blocks), np.zeros(n_blocks)
-        first = None
-        for step in range(h["steps"]):
-            pick = starts[gen.integers(0, starts.size, h["batch_size"])][None]
-            windows = sequences.windows(pick, h["horizon"])
-            w = torch.tensor(theta, requires_grad=True)
-            loss = rollout_loss((pair,), w, windows)
-            (loss / unit2).sum().backward()
-            grad = w.grad
-            if grad is None:
-                raise RuntimeError("rollout training: the loss has no gradient in the weights")
-            opt.update(theta, _clipped(grad.numpy(), h["max_grad_norm"]), step,
-                       learning_rate(h["lr"], h["lr_schedule"], step, h["steps"]))
-            rad2 = float(loss.detach().numpy()[0])
-            if first is None:
-                first = rad2
-            curve[step // h["record_every"]] += rad2
-            counts[step // h["record_every"]] += 1
-            if bar is not None:
-                bar.update(1)
-        return theta[0], curve / counts, float(first if first is not None else np.nan)

@@ -112,25 +112,6 @@ class Sequences:
         """Number of cups ``m``."""
         return int(self.bearing.shape[2])
 
-    def run(self, index: int) -> Sequences:
-        """The stream of one run, as a batch of one.
-
-        Parameters
-        ----------
-        index : int
-            The run, ``0 <= index < R``.
-
-        Returns
-        -------
-        Sequences
-            ``R = 1``: the run's rows, with the shared ``link``.
-        """
-        i = check_int("index", index, minimum=0)
-        if i >= self.n_runs:
-            raise ValueError(f"index must be below the number of runs ({self.n_runs}), got {index}")
-        return Sequences(self.bearing[i : i + 1], self.visible[i : i + 1],
-                         self.efference_copy[i : i + 1], self.gaze_rate[i : i + 1], self.link)
-
     # ------------------------------------------------------------ sources
     @classmethod
     def from_stream(cls, stream: Any) -> Sequences:
