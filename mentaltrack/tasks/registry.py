@@ -281,7 +281,7 @@ LIBRARY_VERSIONS: Mapping[str, str] = types.MappingProxyType({
     "servo": "1",
     "still": "1",
     "ukf": "1",
-    # 2: trained one run at a time (each run's weights exactly its own alone)
+    # 2: each run's products summed elementwise (a batch equals each run alone, bit for bit)
     "learned-rollout": "2",
     "elman": "2",
     "elman-full": "2",
