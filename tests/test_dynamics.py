@@ -752,6 +752,8 @@ def test_model_without_landmarks_has_empty_sensation():
 # ---------------- the NumPy paths of f and sinc equal the equations written once
 def test_numpy_f_equals_the_generic_equations_bit_for_bit():
     from mentaltrack.dynamics.backends import NumpyOps
+    from mentaltrack.dynamics.model import N_INPUTS as nu
+    from mentaltrack.dynamics.model import N_STATES as nx
     from mentaltrack.dynamics.model import _join, _split
 
     model = RobotModel(landmarks=np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]))
@@ -759,17 +761,17 @@ def test_numpy_f_equals_the_generic_equations_bit_for_bit():
 
     def generic(x, u):
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        x, u = np.broadcast_to(x, batch + (6,)), np.broadcast_to(u, batch + (5,))
-        return _join(model._next_components(NumpyOps, _split(x, 6, "x"), _split(u, 5, "u")), x)
+        x, u = np.broadcast_to(x, batch + (nx,)), np.broadcast_to(u, batch + (nu,))
+        return _join(model._next_components(NumpyOps, _split(x, nx, "x"), _split(u, nu, "u")), x)
 
     for shape in [(), (1,), (5,), (3, 4), (400,)]:
-        x = rng.normal(size=shape + (6,)) * 2.0  # beyond the pan and tilt limits too
-        u = rng.normal(size=shape + (5,)) * 2.0  # beyond the rate limits too
+        x = rng.normal(size=shape + (nx,)) * 2.0  # beyond the pan and tilt limits too
+        u = rng.normal(size=shape + (nu,)) * 2.0  # beyond the rate limits too
         u[..., 1] *= (rng.random(shape) < 0.5) * rng.choice([1.0, 1e-3], shape)  # omega 0, small
         got, want = model.f(x, u), generic(x, u)
         assert got.shape == want.shape and got.dtype == want.dtype
         assert np.array_equal(got, want)
-    x, u = rng.normal(size=6), rng.normal(size=(4, 5))  # one state, a batch of inputs
+    x, u = rng.normal(size=nx), rng.normal(size=(4, nu))  # one state, a batch of inputs
     assert np.array_equal(model.f(x, u), generic(x, u))
 
 
@@ -778,12 +780,13 @@ def test_numpy_sinc_branches_equal_the_blended_formula():
 
     def blended(a):
         a = np.asarray(a, dtype=float)
-        small = np.abs(a) < 1e-2
+        small = np.abs(a) < SINC_SERIES_BELOW
         safe = np.where(small, 1.0, a)
         return np.where(small, _sinc_series(a), np.sin(safe) / safe)
 
     rng = np.random.default_rng(8)
-    for a in [0.0, 1e-3, 0.5, np.zeros(3), rng.normal(size=7) * 0.01, rng.normal(size=(3, 4)),
+    for a in [0.0, 1e-3, 0.5, np.zeros(3), rng.normal(size=7) * SINC_SERIES_BELOW,
+              rng.normal(size=(3, 4)),
               np.array(2.0), np.array([0.0, 0.7])]:
         got, want = NumpyOps.sinc(a), blended(a)
         assert type(got) is type(want) and got.shape == want.shape

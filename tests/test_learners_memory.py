@@ -382,4 +382,3 @@ def test_elman_model_checks_its_parts():
         ElmanNetwork(ElmanSpec(), np.zeros(3), net.scaling)
     with pytest.raises(ValueError, match="visible"):
         net.step(net.initial_hidden(), np.zeros(3), np.ones(3), np.zeros(2), 0.0)
-
